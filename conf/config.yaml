@@ -1,0 +1,6 @@
+defaults:
+  - env: highway_fast
+  - reward: adaptive
+  - _self_
+
+seed: 0

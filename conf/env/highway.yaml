@@ -1,0 +1,15 @@
+# highway-v0 with highway-env's defaults; the paper's 3 lateral actions.
+id: highway-v0
+lanes_count: 4
+vehicles_count: 50
+vehicles_density: 1.0
+duration: 40            # [s]
+policy_frequency: 1     # [Hz] decisions per second
+simulation_frequency: 15  # [Hz]
+actions: lateral        # lateral: 3 actions (left, keep lane, right); meta: highway-env's 5 meta-actions
+observation_vehicles: 10  # rows of the Kinematics observation (ego first)
+features:               # SafetyFeatures arguments
+  perception_range: 100.0  # [m] gap reported when there is no vehicle
+  ttc_horizon: 10.0        # [s] cap of time-to-collision
+  headway_horizon: 10.0    # [s] cap of time headway
+  density_radius: 50.0     # [m] half-length of the window counted for traffic density

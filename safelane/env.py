@@ -1,0 +1,86 @@
+"""Builds SafeLane's TorchRL environment from the Hydra ``env`` and ``reward`` config groups."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from typing import Any
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless pygame, before highway-env imports it
+
+import highway_env  # noqa: E402, F401  (registers highway-v0 and highway-fast-v0)
+from torchrl.envs import Compose, EnvBase, GymEnv, TransformedEnv  # noqa: E402
+
+from safelane.transforms import (  # noqa: E402
+    KINEMATICS_OBSERVATION,
+    AdaptiveSafetyReward,
+    HighwayInfoReader,
+    NormalizeKinematics,
+    SafetyFeatures,
+)
+
+ENV_IDS = ("highway-v0", "highway-fast-v0")
+#: ``lateral``: the paper's 3 actions (0 = change to the left lane, 1 = keep lane, 2 = change to the
+#: right lane; the speed is held by highway-env's controller). ``meta``: highway-env's 5 meta-actions.
+ACTION_SETS = ("lateral", "meta")
+
+
+def highway_config(env_cfg: Mapping[str, Any]) -> dict:
+    """The highway-env config dict for an ``env`` config group entry."""
+    if env_cfg["id"] not in ENV_IDS:
+        raise ValueError(f"env.id must be one of {list(ENV_IDS)}, got {env_cfg['id']!r}")
+    if env_cfg["actions"] not in ACTION_SETS:
+        raise ValueError(
+            f"env.actions must be one of {list(ACTION_SETS)}, got {env_cfg['actions']!r}"
+        )
+    observation = dict(KINEMATICS_OBSERVATION, vehicles_count=int(env_cfg["observation_vehicles"]))
+    action = {"type": "DiscreteMetaAction"}
+    if env_cfg["actions"] == "lateral":
+        action.update(longitudinal=False, lateral=True)
+    return {
+        "observation": observation,
+        "action": action,
+        "lanes_count": int(env_cfg["lanes_count"]),
+        "vehicles_count": int(env_cfg["vehicles_count"]),
+        "vehicles_density": float(env_cfg["vehicles_density"]),
+        "duration": int(env_cfg["duration"]),
+        "policy_frequency": int(env_cfg["policy_frequency"]),
+        "simulation_frequency": int(env_cfg["simulation_frequency"]),
+    }
+
+
+def make_base_env(env_cfg: Mapping[str, Any], device: str = "cpu") -> EnvBase:
+    """highway-env as a TorchRL env (physical-unit observation, info keys with specs)."""
+    env = GymEnv(env_cfg["id"], config=highway_config(env_cfg), device=device)
+    return env.set_info_dict_reader(HighwayInfoReader())
+
+
+def make_reward(reward_cfg: Mapping[str, Any]) -> AdaptiveSafetyReward:
+    """The reward transform of a ``reward`` config group entry (every key but ``name`` is a kwarg)."""
+    kwargs = {key: value for key, value in dict(reward_cfg).items() if key != "name"}
+    if "speed_range" in kwargs:
+        kwargs["speed_range"] = tuple(kwargs["speed_range"])
+    return AdaptiveSafetyReward(**kwargs)
+
+
+def make_transforms(env_cfg: Mapping[str, Any], reward_cfg: Mapping[str, Any]) -> Compose:
+    """Safety features, then the reward (both in physical units), then the network's observation."""
+    lanes = int(env_cfg["lanes_count"])
+    return Compose(
+        SafetyFeatures(lanes_count=lanes, **dict(env_cfg["features"])),
+        make_reward(reward_cfg),
+        NormalizeKinematics(lanes_count=lanes),
+    )
+
+
+def make_env(
+    env_cfg: Mapping[str, Any],
+    reward_cfg: Mapping[str, Any],
+    seed: int | None = None,
+    device: str = "cpu",
+) -> TransformedEnv:
+    """SafeLane's env: ``TransformedEnv(GymEnv(highway-env), features + reward + normalisation)``."""
+    env = TransformedEnv(make_base_env(env_cfg, device), make_transforms(env_cfg, reward_cfg))
+    if seed is not None:
+        env.set_seed(int(seed))
+    return env

@@ -1,0 +1,34 @@
+"""Small helpers shared by SafeLane's transforms."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+
+def reset_mask(
+    tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase, like: torch.Tensor
+) -> torch.Tensor:
+    """Which envs of a batch are being reset, shaped like ``like`` (``(*batch, 1)``).
+
+    A batched env (``ParallelEnv``) resets only the envs whose ``"_reset"`` entry is set; the
+    others keep their state, exactly as :class:`~torchrl.envs.transforms.StepCounter` does.
+    """
+    reset = None if tensordict is None else tensordict.get("_reset", None)
+    if reset is None:
+        return torch.ones_like(like, dtype=torch.bool)
+    return reset.reshape(like.shape).to(like.device)
+
+
+def keep_where_not_reset(
+    key: str,
+    fresh: torch.Tensor,
+    tensordict: TensorDictBase | None,
+    tensordict_reset: TensorDictBase,
+) -> torch.Tensor:
+    """``fresh`` for the envs being reset; the previous value of ``key`` for the others."""
+    previous = None if tensordict is None else tensordict.get(key, None)
+    if previous is None:
+        return fresh
+    mask = reset_mask(tensordict, tensordict_reset, fresh)
+    return torch.where(mask, fresh, previous.to(fresh.dtype).reshape(fresh.shape))

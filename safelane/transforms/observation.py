@@ -1,0 +1,83 @@
+"""The network's view of the Kinematics observation: ego-centric, scaled, flat."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Bounded, Composite
+from torchrl.envs import Transform
+
+from safelane.transforms.safety_features import KINEMATICS_FEATURES, LANE_WIDTH
+
+
+class NormalizeKinematics(Transform):
+    """Scales the physical Kinematics observation to [-1, 1] and flattens it for an MLP.
+
+    Append it *after* the reward transforms: they need metres and m/s. The ego's absolute ``x``
+    grows without bound along the road, so it is replaced by 0 (the other rows are already
+    relative to the ego); the ego's ``y`` is its lateral position on the road. ``x`` is divided by
+    ``x_scale``, ``y`` by the road width, speeds by ``speed_scale``; everything is clipped to
+    [-1, 1], as highway-env's own normalisation does. (TorchRL's ``ObservationNorm`` applies one
+    affine map to every row and cannot drop the ego's absolute position, hence this transform.)
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> observation = torch.tensor([[1.0, 1234.0, 4.0, 25.0, 0.0], [1.0, 30.0, -4.0, -5.0, 0.0]])
+        >>> out = NormalizeKinematics(lanes_count=3)(TensorDict(observation=observation))
+        >>> out["observation"]
+        tensor([ 1.0000,  0.0000,  0.3333,  0.6250,  0.0000,  1.0000,  0.3000, -0.3333,
+                -0.1250,  0.0000])
+    """
+
+    def __init__(
+        self,
+        lanes_count: int,
+        features: Sequence[str] = KINEMATICS_FEATURES,
+        in_key: str = "observation",
+        out_key: str | None = None,
+        x_scale: float = 100.0,
+        speed_scale: float = 40.0,
+        lane_width: float = LANE_WIDTH,
+    ):
+        super().__init__(in_keys=[in_key], out_keys=[out_key or in_key])
+        features = list(features)
+        scale = torch.ones(len(features))
+        for name, value in {
+            "x": x_scale,
+            "y": lane_width * lanes_count,
+            "vx": speed_scale,
+            "vy": speed_scale,
+        }.items():
+            if name in features:
+                scale[features.index(name)] = value
+        self.register_buffer("scale", scale)
+        self.x_index = features.index("x") if "x" in features else None
+
+    def _apply_transform(self, observation: torch.Tensor) -> torch.Tensor:
+        scaled = observation.float() / self.scale
+        if self.x_index is not None:
+            ego_x = torch.zeros_like(scaled[..., :1, :])
+            ego_x[..., 0, self.x_index] = 1
+            scaled = torch.where(ego_x.bool(), torch.zeros_like(scaled), scaled)
+        scaled = torch.nan_to_num(scaled, nan=0.0).clamp(-1, 1)
+        return scaled.flatten(-2)
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        in_spec = observation_spec[self.in_keys[0]]
+        *batch, vehicles, features = in_spec.shape
+        observation_spec[self.out_keys[0]] = Bounded(
+            -1.0,
+            1.0,
+            shape=(*batch, vehicles * features),
+            dtype=torch.float32,
+            device=in_spec.device,
+        )
+        return observation_spec

@@ -1,0 +1,85 @@
+"""The env factory over the real highway-env: specs, ParallelEnv, reward bookkeeping."""
+
+import functools
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+from torchrl.envs import ParallelEnv
+from torchrl.envs.utils import check_env_specs
+
+from safelane.env import highway_config, make_env
+from safelane.transforms import REWARD_TERM_KEYS, SAFETY_FEATURE_KEYS
+
+ENVS = ["highway", "highway_fast"]
+REWARDS = ["adaptive", "static", "fixed_thresholds", "single_objective"]
+KEEP_LANE = 1  # lateral actions: 0 left, 1 keep lane, 2 right
+
+
+@pytest.mark.parametrize("env_name", ENVS)
+@pytest.mark.parametrize("reward_name", REWARDS)
+def test_check_env_specs_for_every_env_and_reward(compose_config, env_name, reward_name):
+    cfg = compose_config(f"env={env_name}", f"reward={reward_name}", "env.duration=3")
+    env = make_env(cfg.env, cfg.reward, seed=0)
+    check_env_specs(env, seed=0)
+    env.close()
+
+
+def test_observation_reaches_transforms_in_physical_units(compose_config):
+    cfg = compose_config("env=highway_fast")
+    config = highway_config(cfg.env)
+    assert config["observation"]["normalize"] is False
+    assert config["action"] == {
+        "type": "DiscreteMetaAction",
+        "longitudinal": False,
+        "lateral": True,
+    }
+    env = make_env(cfg.env, cfg.reward, seed=0)
+    td = env.reset()
+    assert td["ego_speed"].item() == pytest.approx(25.0)  # highway-env's initial ego speed, m/s
+    assert td["observation"].shape == (cfg.env.observation_vehicles * 5,)
+    assert td["observation"].abs().max() <= 1  # the network sees a normalised, flat vector
+    env.close()
+
+
+def test_meta_actions_give_five_actions(compose_config):
+    cfg = compose_config("env=highway_fast", "env.actions=meta")
+    env = make_env(cfg.env, cfg.reward, seed=0)
+    assert env.action_spec.shape[-1] == 5
+    env.close()
+
+
+def _plain(cfg):
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def test_parallel_rollout_reward_is_sum_of_terms_and_crashes_are_penalised(compose_config):
+    # Dense traffic and "keep lane" only: with lateral actions the ego cannot brake, so it crashes.
+    cfg = compose_config(
+        "env=highway_fast", "env.vehicles_density=2.5", "env.vehicles_count=30", "env.duration=20"
+    )
+    make = functools.partial(make_env, _plain(cfg.env), _plain(cfg.reward))
+    env = ParallelEnv(2, make)
+    try:
+        env.set_seed(3)
+        action = torch.zeros(2, 3, dtype=torch.int64)
+        action[:, KEEP_LANE] = 1
+
+        def keep_lane(td):
+            return td.set("action", action)
+
+        rollout = env.rollout(40, policy=keep_lane, break_when_any_done=False)
+    finally:
+        env.close()
+    step = rollout["next"]
+    for key in (*SAFETY_FEATURE_KEYS, *REWARD_TERM_KEYS, "env_reward", "crashed"):
+        assert key in step.keys(), key  # noqa: SIM118 (TensorDict has no __contains__)
+    terms = sum(step[key] for key in REWARD_TERM_KEYS)
+    torch.testing.assert_close(step["reward"], terms)
+    crashed = step["crashed"].squeeze(-1)
+    assert crashed.any(), "the scenario is built to crash"
+    collision_penalty = cfg.reward.collision_penalty
+    assert (step["reward_safety"][crashed] <= -collision_penalty).all()
+    assert (step["reward_safety"][~crashed] > -collision_penalty).all()
+    # highway-env's own reward is kept, and differs from ours
+    assert not torch.allclose(step["env_reward"], step["reward"])

@@ -1,0 +1,142 @@
+"""SafetyFeatures on hand-built observations: values match hand calculations."""
+
+import math
+
+import pytest
+import torch
+from conftest import kinematics
+from tensordict import TensorDict
+
+from safelane.transforms import SafetyFeatures, time_headway, time_to_collision
+
+
+def features_of(observation, lanes=3, **kwargs):
+    transform = SafetyFeatures(lanes_count=lanes, **kwargs)
+    return transform.observation_features(observation)
+
+
+def test_ttc_and_headway_match_hand_calculation():
+    # ego at 25 m/s in lane 1 (y = 4); leader 30 m ahead (centre to centre) at 20 m/s.
+    obs = kinematics(ego=(100.0, 4.0, 25.0), others=[(30.0, 0.0, -5.0)])
+    f = features_of(obs)
+    gap = 30.0 - 5.0  # bumper to bumper: minus one vehicle length
+    assert f["gap_front"].item() == pytest.approx(gap)
+    assert f["closing_speed_front"].item() == pytest.approx(5.0)
+    assert f["time_to_collision"].item() == pytest.approx(gap / 5.0)  # 5 s
+    assert f["time_headway"].item() == pytest.approx(gap / 25.0)  # 1 s
+    assert f["ego_lane"].item() == 1
+
+
+def test_leader_is_nearest_vehicle_in_ego_lane_only():
+    obs = kinematics(
+        ego=(0.0, 0.0, 30.0),
+        others=[(8.0, 4.0, -10.0), (60.0, 0.0, -10.0), (40.0, 0.5, -5.0), (-10.0, 0.0, 5.0)],
+    )
+    f = features_of(obs)
+    # (8, 4) is in the next lane, (-10, 0) is behind: the leader is the one 40 m ahead.
+    assert f["gap_front"].item() == pytest.approx(35.0)
+    assert f["time_to_collision"].item() == pytest.approx(35.0 / 5.0)
+    assert f["time_headway"].item() == pytest.approx(35.0 / 30.0)
+
+
+def test_no_leader_and_opening_gap_give_horizons():
+    empty = features_of(kinematics(ego=(0.0, 8.0, 25.0)), perception_range=80.0)
+    assert empty["gap_front"].item() == 80.0
+    assert empty["time_to_collision"].item() == 10.0
+    assert empty["time_headway"].item() == 10.0
+    assert empty["traffic_density"].item() == 0.0
+    opening = features_of(kinematics(ego=(0.0, 8.0, 25.0), others=[(20.0, 0.0, 3.0)]))
+    assert opening["time_to_collision"].item() == 10.0  # leader faster: the gap opens
+    assert opening["time_headway"].item() == pytest.approx(15.0 / 25.0)
+
+
+def test_same_position_and_standstill_are_finite():
+    f = features_of(kinematics(ego=(0.0, 0.0, 0.0), others=[(0.0, 0.0, 0.0), (0.0, 0.0, 0.0)]))
+    for key, value in f.items():
+        assert torch.isfinite(value.float()).all(), key
+    assert time_to_collision(torch.tensor([0.0]), torch.tensor([5.0]), 10.0).item() == 0.0
+    assert time_headway(torch.tensor([3.0]), torch.tensor([0.0]), 10.0).item() == 10.0
+
+
+def test_traffic_density_counts_vehicles_within_radius_per_km_and_lane():
+    others = [(10.0, 0.0, 0.0), (-30.0, 4.0, 0.0), (45.0, -4.0, 0.0), (70.0, 0.0, 0.0)]
+    f = features_of(kinematics(ego=(0.0, 4.0, 25.0), others=others), lanes=3, density_radius=50.0)
+    # 3 vehicles within +-50 m (the one at 70 m is out): 3 / (0.1 km * 3 lanes) = 10 veh/km/lane
+    assert f["traffic_density"].item() == pytest.approx(10.0)
+
+
+def test_road_edges_and_boundary_violation():
+    lanes = 3  # edges at y = -2 and y = 10; the vehicle is 2 m wide
+    centre = features_of(kinematics(ego=(0.0, 4.0, 25.0)), lanes=lanes)
+    assert centre["distance_to_road_edge"].item() == pytest.approx(5.0)
+    assert not centre["lane_boundary_violation"].item()
+    over = features_of(kinematics(ego=(0.0, 9.5, 25.0)), lanes=lanes)
+    assert over["distance_to_road_edge"].item() == pytest.approx(-0.5)
+    assert over["lane_boundary_violation"].item()
+
+
+def test_lane_change_rear_ttc_and_counter_on_steps():
+    transform = SafetyFeatures(lanes_count=3)
+    reset = TensorDict(observation=kinematics(ego=(0.0, 0.0, 25.0)))
+    state = transform._reset(TensorDict(), reset)
+    assert state["steps_since_lane_change"].item() == 1000
+    assert not state["lane_change"].item()
+    # the ego moves from lane 0 to lane 1; a follower 15 m behind in lane 1 comes at +5 m/s
+    moved = TensorDict(observation=kinematics(ego=(25.0, 4.0, 25.0), others=[(-15.0, 0.0, 5.0)]))
+    step1 = transform._step(state, moved)
+    assert step1["lane_change"].item()
+    assert step1["time_to_collision_rear"].item() == pytest.approx((15.0 - 5.0) / 5.0)
+    assert step1["steps_since_lane_change"].item() == 1000
+    stay = TensorDict(observation=kinematics(ego=(50.0, 4.0, 25.0), others=[(-15.0, 0.0, 5.0)]))
+    step2 = transform._step(step1, stay)
+    assert not step2["lane_change"].item()
+    assert step2["time_to_collision_rear"].item() == 10.0  # only reported on a lane change
+    assert step2["steps_since_lane_change"].item() == 1  # one step after the last change
+    back = TensorDict(observation=kinematics(ego=(75.0, 0.0, 20.0)))
+    step3 = transform._step(step2, back)
+    assert step3["lane_change"].item()
+    assert step3["steps_since_lane_change"].item() == 2
+    assert step3["speed_change"].item() == pytest.approx(5.0)
+
+
+def test_counter_state_is_per_env_and_resets_only_reset_envs():
+    transform = SafetyFeatures(lanes_count=3)
+    batch_obs = torch.stack([kinematics(ego=(0.0, 0.0, 25.0)), kinematics(ego=(0.0, 8.0, 25.0))])
+    state = transform._reset(
+        TensorDict(batch_size=[2]), TensorDict(observation=batch_obs, batch_size=[2])
+    )
+    # env 0 changes lane (0 -> 1), env 1 keeps lane 2
+    moved = torch.stack([kinematics(ego=(25.0, 4.0, 25.0)), kinematics(ego=(25.0, 8.0, 25.0))])
+    step = transform._step(state, TensorDict(observation=moved, batch_size=[2]))
+    assert step["lane_change"].flatten().tolist() == [True, False]
+    step2 = transform._step(step, TensorDict(observation=moved, batch_size=[2]))
+    assert step2["steps_since_lane_change"].flatten().tolist() == [1, 1000]
+    # partial reset of env 0 only, as ParallelEnv does
+    step2.set("_reset", torch.tensor([[True], [False]]))
+    after = transform._reset(step2, TensorDict(observation=moved, batch_size=[2]))
+    assert after["steps_since_lane_change"].flatten().tolist() == [1000, 1000]
+    step2.set("_reset", torch.tensor([[False], [True]]))
+    after = transform._reset(step2, TensorDict(observation=moved, batch_size=[2]))
+    assert after["steps_since_lane_change"].flatten().tolist() == [1, 1000]
+
+
+def test_batched_matches_unbatched():
+    transform = SafetyFeatures(lanes_count=4)
+    obs = [
+        kinematics(ego=(5.0, 4.0, 22.0), others=[(12.0, 0.0, -3.0), (-9.0, 4.0, 2.0)]),
+        kinematics(ego=(9.0, 12.0, 29.0), others=[(7.0, 0.2, -8.0)]),
+    ]
+    batched = transform.observation_features(torch.stack(obs))
+    for i, single in enumerate(obs):
+        for key, value in transform.observation_features(single).items():
+            assert torch.equal(batched[key][i], value), key
+
+
+def test_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="lanes_count"):
+        SafetyFeatures(lanes_count=0)
+    with pytest.raises(ValueError, match="ttc_horizon"):
+        SafetyFeatures(lanes_count=3, ttc_horizon=-1)
+    with pytest.raises(ValueError, match="features"):
+        SafetyFeatures(lanes_count=3, features=("presence", "x", "y"))
+    assert math.isfinite(SafetyFeatures(lanes_count=3).ttc_horizon)
