@@ -1,6 +1,38 @@
+# python train.py                       -> the full SafeLane model, short default budget
+# python train.py reward=adaptive replay=prioritized
+# python train.py -m experiment=baseline,full,no_adaptive,no_per,single_objective seed=0,1,2
 defaults:
   - env: highway_fast
   - reward: adaptive
+  - replay: prioritized
+  - agent: dqn
+  - logger: csv
+  - budget: default
   - _self_
+  - experiment: null
 
+experiment_name: full  # set by the experiment presets; names runs and reports
 seed: 0
+progress_bar: true
+
+eval:                   # greedy evaluation episodes during and after training
+  interval_frames: 1000
+  episodes: 5
+  seed_offset: 100000   # eval env seed = seed + offset: never a training seed
+
+checkpoint:
+  interval_frames: 1000
+  keep: 3               # the last K checkpoints are kept
+
+metrics:                # reward-independent safety counts (thresholds in seconds)
+  ttc_thresholds: [1.5, 3.0]
+  headway_thresholds: [1.0]
+
+hydra:
+  run:
+    dir: outputs/${experiment_name}/seed${seed}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${experiment_name}/seed${seed}
+  job:
+    chdir: false

@@ -14,6 +14,7 @@ from torchrl.envs import Compose, EnvBase, GymEnv, TransformedEnv  # noqa: E402
 from safelane.transforms import (  # noqa: E402
     KINEMATICS_OBSERVATION,
     AdaptiveSafetyReward,
+    EpisodeStatistics,
     HighwayInfoReader,
     NormalizeKinematics,
     SafetyFeatures,
@@ -63,12 +64,26 @@ def make_reward(reward_cfg: Mapping[str, Any]) -> AdaptiveSafetyReward:
     return AdaptiveSafetyReward(**kwargs)
 
 
-def make_transforms(env_cfg: Mapping[str, Any], reward_cfg: Mapping[str, Any]) -> Compose:
-    """Safety features, then the reward (both in physical units), then the network's observation."""
+DEFAULT_METRICS = {"ttc_thresholds": (1.5, 3.0), "headway_thresholds": (1.0,)}
+
+
+def make_transforms(
+    env_cfg: Mapping[str, Any],
+    reward_cfg: Mapping[str, Any],
+    metrics_cfg: Mapping[str, Any] | None = None,
+) -> Compose:
+    """Safety features, the reward, episode statistics (all in physical units), then the
+    network's observation."""
     lanes = int(env_cfg["lanes_count"])
+    metrics = dict(DEFAULT_METRICS, **(metrics_cfg or {}))
     return Compose(
         SafetyFeatures(lanes_count=lanes, **dict(env_cfg["features"])),
         make_reward(reward_cfg),
+        EpisodeStatistics(
+            ttc_thresholds=metrics["ttc_thresholds"],
+            headway_thresholds=metrics["headway_thresholds"],
+            step_duration=1.0 / float(env_cfg["policy_frequency"]),
+        ),
         NormalizeKinematics(lanes_count=lanes),
     )
 
@@ -78,9 +93,12 @@ def make_env(
     reward_cfg: Mapping[str, Any],
     seed: int | None = None,
     device: str = "cpu",
+    metrics_cfg: Mapping[str, Any] | None = None,
 ) -> TransformedEnv:
-    """SafeLane's env: ``TransformedEnv(GymEnv(highway-env), features + reward + normalisation)``."""
-    env = TransformedEnv(make_base_env(env_cfg, device), make_transforms(env_cfg, reward_cfg))
+    """SafeLane's env: ``TransformedEnv(GymEnv(highway-env), features + reward + statistics +
+    normalisation)``."""
+    transforms = make_transforms(env_cfg, reward_cfg, metrics_cfg)
+    env = TransformedEnv(make_base_env(env_cfg, device), transforms)
     if seed is not None:
         env.set_seed(int(seed))
     return env

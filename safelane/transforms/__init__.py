@@ -8,6 +8,7 @@ Append them to any TorchRL env built over highway-env (observation config
         SafetyFeatures(lanes_count=3), AdaptiveSafetyReward(), NormalizeKinematics(lanes_count=3)))
 """
 
+from safelane.transforms.episode import EpisodeStatistics
 from safelane.transforms.info import HighwayInfoReader
 from safelane.transforms.observation import NormalizeKinematics
 from safelane.transforms.reward import REWARD_TERM_KEYS, AdaptiveSafetyReward, shortfall
@@ -22,6 +23,7 @@ from safelane.transforms.safety_features import (
 
 __all__ = [
     "AdaptiveSafetyReward",
+    "EpisodeStatistics",
     "HighwayInfoReader",
     "KINEMATICS_FEATURES",
     "KINEMATICS_OBSERVATION",

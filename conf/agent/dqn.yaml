@@ -1,0 +1,14 @@
+# Double DQN (the paper's settings where it gives them).
+hidden_sizes: [256, 256]   # MLP, ReLU
+gamma: 0.99
+lr: 1.0e-3
+batch_size: 64
+loss_function: l2          # the paper's squared error
+double_dqn: true
+max_grad_norm: 10.0        # gradient-norm clipping
+target_update: soft        # soft: SoftUpdate(tau) every update; hard: HardUpdate(interval)
+tau: 0.005
+hard_update_interval: 500  # [updates], for target_update: hard
+eps_start: 1.0             # epsilon-greedy, linear decay per collected frame
+eps_end: 0.05
+eps_decay_frames: 5000

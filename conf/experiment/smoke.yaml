@@ -1,0 +1,16 @@
+# @package _global_
+# The full model at test size: a few seconds on highway-fast-v0 with light traffic.
+defaults:
+  - full
+  - override /budget: smoke
+
+experiment_name: smoke
+progress_bar: false
+env:
+  vehicles_count: 10
+  duration: 10
+eval:
+  interval_frames: 40
+  episodes: 1
+checkpoint:
+  interval_frames: 40

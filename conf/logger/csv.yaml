@@ -1,0 +1,1 @@
+kind: csv   # <run dir>/logs/scalars/<metric>.csv, rows "frame,value"

@@ -1,0 +1,1 @@
+kind: tensorboard   # needs pip install -e ".[logging]"

@@ -1,0 +1,3 @@
+# Uniform experience replay (TensorDictReplayBuffer).
+kind: uniform
+capacity: 50000

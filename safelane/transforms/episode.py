@@ -1,0 +1,107 @@
+"""Per-episode statistics accumulated in the TensorDict, for training logs and evaluation."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import Transform
+
+from safelane.transforms._common import keep_where_not_reset
+from safelane.transforms.reward import REWARD_TERM_KEYS
+
+DEFAULT_SUM_KEYS = ("reward", "env_reward", *REWARD_TERM_KEYS, "lane_change", "crashed")
+
+
+def threshold_key(prefix: str, seconds: float) -> str:
+    return f"episode_{prefix}_below_{seconds:g}s"
+
+
+class EpisodeStatistics(Transform):
+    """Accumulates, from the reset to the current step, per-episode statistics of an env's steps.
+
+    Like :class:`~torchrl.envs.transforms.RewardSum`, but for any key (RewardSum only sums keys of
+    the reward spec), and for the safety counts evaluation needs. Writes, each ``(*batch, 1)``:
+
+    - ``episode_<key>``: the sum of ``key`` over the episode's steps, for each of ``sum_keys``
+      (``episode_reward`` is the shaped return, ``episode_env_reward`` highway-env's own return,
+      ``episode_lane_change`` the lane changes, ``episode_crashed`` the collisions);
+    - ``episode_length``: steps; ``episode_distance``: metres driven (ego speed x ``step_duration``);
+    - ``episode_ttc_below_<T>s`` / ``episode_headway_below_<T>s``: steps whose time-to-collision /
+      time headway is below each threshold ``T`` (s);
+    - ``episode_min_ttc``: the smallest time-to-collision seen, from the reset on.
+
+    The counts use :class:`~safelane.transforms.SafetyFeatures`' keys, which come from the
+    observation, not from any reward, so they measure every agent the same way.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> stats = EpisodeStatistics(sum_keys=("reward",), ttc_thresholds=(2.0,), headway_thresholds=())
+        >>> state = stats._reset(TensorDict(), TensorDict(time_to_collision=torch.tensor([10.0]),
+        ...                                               ego_speed=torch.tensor([25.0])))
+        >>> step = TensorDict(reward=torch.tensor([1.0]), time_to_collision=torch.tensor([1.0]),
+        ...                   time_headway=torch.tensor([3.0]), ego_speed=torch.tensor([20.0]))
+        >>> step = stats._step(state, step)
+        >>> step["episode_reward"], step["episode_ttc_below_2s"], step["episode_min_ttc"]
+        (tensor([1.]), tensor([1.]), tensor([1.]))
+    """
+
+    def __init__(
+        self,
+        sum_keys: Sequence[str] = DEFAULT_SUM_KEYS,
+        ttc_thresholds: Sequence[float] = (1.5, 3.0),
+        headway_thresholds: Sequence[float] = (1.0,),
+        step_duration: float = 1.0,
+    ):
+        self.sum_keys = list(sum_keys)
+        self.ttc_thresholds = [float(t) for t in ttc_thresholds]
+        self.headway_thresholds = [float(t) for t in headway_thresholds]
+        self.step_duration = float(step_duration)
+        out_keys = [f"episode_{key}" for key in self.sum_keys]
+        out_keys += ["episode_length", "episode_distance", "episode_min_ttc"]
+        out_keys += [threshold_key("ttc", t) for t in self.ttc_thresholds]
+        out_keys += [threshold_key("headway", t) for t in self.headway_thresholds]
+        in_keys = [*self.sum_keys, "time_to_collision", "time_headway", "ego_speed"]
+        super().__init__(in_keys=in_keys, out_keys=out_keys)
+
+    def _increments(self, step: TensorDictBase) -> dict[str, torch.Tensor]:
+        ttc, headway = step.get("time_to_collision"), step.get("time_headway")
+        increments = {f"episode_{key}": step.get(key).float() for key in self.sum_keys}
+        increments["episode_length"] = torch.ones_like(ttc)
+        increments["episode_distance"] = step.get("ego_speed").float() * self.step_duration
+        for t in self.ttc_thresholds:
+            increments[threshold_key("ttc", t)] = (ttc < t).float()
+        for t in self.headway_thresholds:
+            increments[threshold_key("headway", t)] = (headway < t).float()
+        return increments
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        for key, increment in self._increments(next_tensordict).items():
+            previous = tensordict.get(key, None)
+            next_tensordict.set(key, increment if previous is None else previous + increment)
+        ttc = next_tensordict.get("time_to_collision")
+        previous_min = tensordict.get("episode_min_ttc", ttc)
+        next_tensordict.set("episode_min_ttc", torch.minimum(previous_min, ttc))
+        return next_tensordict
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        ttc = tensordict_reset.get("time_to_collision").float()
+        for key in self.out_keys:
+            fresh = ttc if key == "episode_min_ttc" else torch.zeros_like(ttc)
+            tensordict_reset.set(
+                key, keep_where_not_reset(key, fresh, tensordict, tensordict_reset)
+            )
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        shape = (*observation_spec.shape, 1)
+        for key in self.out_keys:
+            observation_spec[key] = Unbounded(
+                shape=shape, dtype=torch.float32, device=observation_spec.device
+            )
+        return observation_spec

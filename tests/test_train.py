@@ -1,0 +1,151 @@
+"""train.py end to end, through Hydra, as a user runs it."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import REPO_ROOT
+
+from safelane.checkpoint import load_checkpoint
+
+PRESETS = ["baseline", "full", "no_adaptive", "no_per", "single_objective"]
+SMALL = [
+    "budget=smoke",
+    "env.vehicles_count=10",
+    "env.duration=10",
+    "eval.episodes=1",
+    "eval.interval_frames=40",
+    "checkpoint.interval_frames=40",
+    "progress_bar=false",
+]
+
+
+def run_train(*args, cwd=REPO_ROOT, timeout=300):
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy", HYDRA_FULL_ERROR="1")
+    return subprocess.run(
+        [sys.executable, str(REPO_ROOT / "train.py"), *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=timeout,
+    )
+
+
+def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
+    out = {}
+    root = run_dir / "logs" / "scalars"
+    for path in root.rglob("*.csv"):
+        rows = [line.split(",") for line in path.read_text().splitlines()]
+        out[str(path.relative_to(root).with_suffix(""))] = [(int(s), float(v)) for s, v in rows]
+    return out
+
+
+@pytest.mark.parametrize("preset", [*PRESETS, "smoke"])
+def test_every_preset_composes(preset):
+    out = run_train(f"experiment={preset}", "--cfg", "job")
+    assert out.returncode == 0, out.stderr
+    assert f"experiment_name: {preset}" in out.stdout
+
+
+def test_presets_select_the_paper_components(compose_config):
+    baseline = compose_config("experiment=baseline")
+    assert (baseline.reward.name, baseline.replay.kind, baseline.agent.target_update) == (
+        "static",
+        "uniform",
+        "hard",
+    )
+    full = compose_config("experiment=full")
+    assert (full.reward.name, full.replay.kind, full.agent.target_update) == (
+        "adaptive",
+        "prioritized",
+        "soft",
+    )
+    assert full.agent.double_dqn and full.agent.gamma == 0.99 and full.agent.lr == 1e-3
+    assert compose_config("experiment=no_adaptive").reward.name == "fixed_thresholds"
+    assert compose_config("experiment=no_per").replay.kind == "uniform"
+    assert compose_config("experiment=single_objective").reward.name == "single_objective"
+    default = compose_config()
+    assert (default.reward.name, default.replay.kind) == ("adaptive", "prioritized")
+
+
+def test_train_adaptive_prioritized_logs_and_checkpoints(tmp_path):
+    run_dir = tmp_path / "run"
+    out = run_train("reward=adaptive", "replay=prioritized", *SMALL, f"hydra.run.dir={run_dir}")
+    assert out.returncode == 0, out.stderr
+    assert (run_dir / ".hydra" / "config.yaml").is_file()  # the resolved config
+    logs = scalars(run_dir)
+    for name in [
+        "train/episode_return",
+        "train/episode_env_return",
+        "train/collision",
+        "train/episode_reward_safety",
+        "train/ttc_violations_1.5s",
+        "train/unsafe_headway_1s",
+        "train/loss",
+        "train/q_values",
+        "train/epsilon",
+        "train/beta",
+        "time/fps",
+        "eval/episode_return",
+        "eval/collision",
+    ]:
+        assert logs.get(name), f"{name} not logged"
+    beta = [v for _, v in logs["train/beta"]]
+    assert beta[-1] > beta[0]  # annealed towards 1
+    epsilon = [v for _, v in logs["train/epsilon"]]
+    assert epsilon == sorted(epsilon, reverse=True)
+    checkpoint = load_checkpoint(run_dir / "checkpoints" / "checkpoint_60.pt")
+    assert checkpoint["counters"]["frames"] == 60
+    assert checkpoint["config"]["reward"]["name"] == "adaptive"
+    assert {"actor", "loss_module", "optimizer", "egreedy"} <= checkpoint.keys()
+    target_keys = [k for k in checkpoint["loss_module"] if k.startswith("target_value_network")]
+    assert target_keys, "the target network is saved"
+    assert all(torch.isfinite(v).all() for v in checkpoint["actor"].values())
+
+
+def test_multirun_sweeps_the_five_presets(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    out = run_train(
+        "-m",
+        f"experiment={','.join(PRESETS)}",
+        "seed=0",
+        *SMALL,
+        f"hydra.sweep.dir={sweep_dir}",
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr
+    for preset in PRESETS:
+        run_dir = sweep_dir / preset / "seed0"
+        assert (run_dir / "checkpoints" / "checkpoint_60.pt").is_file(), preset
+        assert (
+            load_checkpoint(run_dir / "checkpoints" / "checkpoint_60.pt")["config"][
+                "experiment_name"
+            ]
+            == preset
+        )
+
+
+def test_slurm_launcher_config_composes():
+    out = run_train("hydra/launcher=slurm", "experiment=smoke", "--cfg", "hydra")
+    assert out.returncode == 0, out.stderr
+    assert "SlurmLauncher" in out.stdout and "cpus_per_task: 2" in out.stdout
+
+
+@pytest.mark.parametrize("launcher", ["local_parallel", "submitit_local"])
+def test_parallel_launchers_run_a_sweep(tmp_path, launcher):
+    sweep_dir = tmp_path / "sweep"
+    out = run_train(
+        "-m",
+        f"hydra/launcher={launcher}",
+        "experiment=smoke",
+        "seed=0,1",
+        f"hydra.sweep.dir={sweep_dir}",
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr
+    for seed in (0, 1):
+        assert (sweep_dir / "smoke" / f"seed{seed}" / "checkpoints" / "checkpoint_60.pt").is_file()
