@@ -1,0 +1,128 @@
+"""Accelerated highway environments, bit-identical to highway-env's ``highway-v0``/``highway-fast-v0``.
+
+Nothing in highway-env is patched. :class:`FastHighwayEnv` and :class:`FastHighwayEnvFast`
+subclass the stock environments and let the stock code build the scene (so configuration handling
+and random number consumption are untouched); then they swap the class of the objects they own for
+an accelerated subclass that adds no state:
+
+* ``Road`` -> :class:`~safelane.sim.road.FastRoad` (neighbour index, collision broad phase,
+  vectorised ``close_objects_to``), ``RoadNetwork`` -> :class:`~safelane.sim.road.FastRoadNetwork`;
+* ``IDMVehicle``/``MDPVehicle`` -> :class:`~safelane.sim.vehicles.FastIDMVehicle` /
+  :class:`~safelane.sim.vehicles.FastMDPVehicle` (exact scalar paths);
+* ``KinematicObservation`` -> :class:`~safelane.sim.observation.FastKinematicObservation` (no
+  pandas).
+
+Objects of any other class (a custom ``other_vehicles_type``, another observation type, ...) are
+left as they are and run the stock code. The exactness arguments are in each module's docstring;
+they rely on highway-env's implementation, hence :data:`FAST_SIM_VERIFIED_VERSIONS`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import gymnasium as gym
+import highway_env
+from highway_env.envs.common.observation import KinematicObservation
+from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
+from highway_env.road.road import Road, RoadNetwork
+
+from safelane.sim.observation import FastKinematicObservation
+from safelane.sim.road import FastRoad, FastRoadNetwork
+from safelane.sim.vehicles import FAST_VEHICLE_CLASSES
+
+__all__ = [
+    "FAST_SIM_VERIFIED_VERSIONS",
+    "FastHighwayEnv",
+    "FastHighwayEnvFast",
+    "fast_sim_exact",
+    "make_highway",
+]
+
+FAST_SIM_VERIFIED_VERSIONS: tuple[str, ...] = ("1.12.1",)
+"""highway-env versions whose trajectories the fast backend was verified to reproduce exactly."""
+
+_FAST_ENV_CLASSES: dict[str, str] = {
+    "highway-v0": "safelane.sim.fast:FastHighwayEnv",
+    "highway-fast-v0": "safelane.sim.fast:FastHighwayEnvFast",
+}
+
+
+def fast_sim_exact() -> bool:
+    """True when the installed highway-env version is one the fast backend was verified on."""
+    return getattr(highway_env, "__version__", None) in FAST_SIM_VERIFIED_VERSIONS
+
+
+class _FastSimMixin:
+    """Swap the classes of the road, vehicles and observation built by the stock environment."""
+
+    def _create_road(self) -> None:
+        super()._create_road()
+        road = self.road
+        if type(road) is Road and type(road.network) is RoadNetwork:
+            road.network.__class__ = FastRoadNetwork
+            road.__class__ = FastRoad
+            road._safelane_init()
+
+    def _create_vehicles(self) -> None:
+        super()._create_vehicles()
+        for vehicle in self.road.vehicles:
+            fast_cls = FAST_VEHICLE_CLASSES.get(type(vehicle))
+            if fast_cls is not None:
+                vehicle.__class__ = fast_cls
+
+    def define_spaces(self) -> None:
+        super().define_spaces()
+        if type(self.observation_type) is KinematicObservation:
+            self.observation_type.__class__ = FastKinematicObservation
+
+
+class FastHighwayEnv(_FastSimMixin, HighwayEnv):
+    """``highway-v0`` with the accelerated, bit-identical simulation backend."""
+
+
+class FastHighwayEnvFast(_FastSimMixin, HighwayEnvFast):
+    """``highway-fast-v0`` with the accelerated, bit-identical simulation backend."""
+
+
+def make_highway(
+    env_id: str,
+    config: dict | None = None,
+    fast_sim: bool = True,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """Create ``highway-v0`` or ``highway-fast-v0``, optionally with the fast simulation backend.
+
+    :param env_id: ``"highway-v0"`` or ``"highway-fast-v0"``.
+    :param config: configuration overrides, applied on top of the id's default config (as
+        ``gymnasium.make(env_id, config=config)`` does).
+    :param fast_sim: use the accelerated backend. Its trajectories (observations, rewards, flags,
+        infos, vehicle states) are bit-identical to the stock environment's. If the installed
+        highway-env version is not in :data:`FAST_SIM_VERIFIED_VERSIONS`, a warning is emitted and
+        the stock environment is returned.
+    :param render_mode: forwarded to the environment.
+    :return: a gymnasium environment (wrapped by ``gymnasium.make`` like the stock one).
+    """
+    if env_id not in _FAST_ENV_CLASSES:
+        raise ValueError(
+            f"make_highway: unsupported env id {env_id!r}; expected one of {sorted(_FAST_ENV_CLASSES)}"
+        )
+    if not fast_sim:
+        return gym.make(env_id, config=config, render_mode=render_mode)
+    if not fast_sim_exact():
+        warnings.warn(
+            f"safelane.sim: fast_sim=True ignored for {env_id!r}: highway-env "
+            f"{getattr(highway_env, '__version__', '?')} is not a verified version "
+            f"{FAST_SIM_VERIFIED_VERSIONS}; using the stock highway-env simulation.",
+            stacklevel=2,
+        )
+        return gym.make(env_id, config=config, render_mode=render_mode)
+    stock_spec = gym.spec(env_id)
+    spec = dataclasses.replace(
+        stock_spec,
+        id=f"safelane/{env_id}",
+        entry_point=_FAST_ENV_CLASSES[env_id],
+        kwargs={},
+    )
+    return gym.make(spec, config=config, render_mode=render_mode)

@@ -1,0 +1,326 @@
+"""The fast simulation backend must reproduce stock highway-env bit for bit.
+
+Each comparison runs a stock env (``make_highway(..., fast_sim=False)``) and a fast env side by
+side with the same seed and the same random actions, and checks after every step the observation
+bytes, reward, flags, info dict and the full state of every vehicle. Episodes keep going after
+``terminated`` (the ego crashed) up to the step budget, so that crashed-vehicle dynamics and the
+traffic around a wreck are compared as well.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+import itertools
+import math
+import multiprocessing
+import pickle
+import warnings
+
+import gymnasium as gym
+import highway_env
+import numpy as np
+import pytest
+from highway_env.envs.common.observation import KinematicObservation
+from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
+from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.controller import MDPVehicle
+
+import safelane.sim
+from safelane.sim import FAST_SIM_VERIFIED_VERSIONS, _exact, fast_sim_exact, make_highway
+from safelane.sim.road import FastRoad
+from safelane.sim.vehicles import FastIDMVehicle, FastMDPVehicle
+
+pytestmark = pytest.mark.skipif(
+    not fast_sim_exact(),
+    reason=f"highway-env {highway_env.__version__} is not verified for the fast backend",
+)
+
+LATERAL = {"type": "DiscreteMetaAction", "longitudinal": False}
+
+
+def vehicle_state(env: gym.Env) -> dict:
+    vehicles = env.unwrapped.road.vehicles
+    return {
+        "position": np.array([v.position for v in vehicles]),
+        "heading": np.array([v.heading for v in vehicles], dtype=np.float64),
+        "speed": np.array([v.speed for v in vehicles], dtype=np.float64),
+        "crashed": [bool(v.crashed) for v in vehicles],
+        "lane_index": [tuple(v.lane_index) for v in vehicles],
+        "target_lane_index": [tuple(getattr(v, "target_lane_index", ())) for v in vehicles],
+        "target_speed": np.array([getattr(v, "target_speed", 0.0) for v in vehicles]),
+        "timer": np.array([getattr(v, "timer", 0.0) for v in vehicles]),
+        "action": [sorted(v.action.items()) for v in vehicles],
+    }
+
+
+def assert_same_state(stock: gym.Env, fast: gym.Env, where: str) -> None:
+    a, b = vehicle_state(stock), vehicle_state(fast)
+    for key in ("position", "heading", "speed", "target_speed", "timer"):
+        # tobytes() also distinguishes the sign of zero
+        assert a[key].tobytes() == b[key].tobytes(), f"{key} differs {where}"
+    for key in ("crashed", "lane_index", "target_lane_index", "action"):
+        assert a[key] == b[key], f"{key} differs {where}"
+
+
+def compare(
+    env_id: str,
+    config: dict | None,
+    seed: int,
+    steps: int,
+    extra_steps_after_done: int = 1000,
+) -> dict:
+    """Step stock and fast envs in lockstep; return a few counters for sanity checks."""
+    stock = make_highway(env_id, config, fast_sim=False)
+    fast = make_highway(env_id, config, fast_sim=True)
+    assert type(fast.unwrapped) is not type(stock.unwrapped)
+    # the accelerated classes are really in use (also after every reset)
+    fast.reset(seed=seed)
+    assert type(fast.unwrapped.road) is FastRoad
+    if config is None or "other_vehicles_type" not in config:
+        assert {type(v) for v in fast.unwrapped.road.vehicles} == {FastIDMVehicle, FastMDPVehicle}
+    assert fast.unwrapped.config == stock.unwrapped.config
+    assert fast.action_space == stock.action_space
+    assert fast.observation_space == stock.observation_space
+
+    obs_s, info_s = stock.reset(seed=seed)
+    obs_f, info_f = fast.reset(seed=seed)
+    assert obs_s.tobytes() == obs_f.tobytes()
+    # The reset info holds ``action_space.sample()`` from a freshly created, unseeded action space
+    # (highway-env recreates the spaces at every reset): it is random in stock highway-env too.
+    info_s.pop("action")
+    info_f.pop("action")
+    assert info_s == info_f
+    assert_same_state(stock, fast, "after reset")
+
+    rng = np.random.default_rng(seed)
+    n_actions = int(stock.action_space.n)
+    counters = {"steps": 0, "crashed_steps": 0}
+    after_done = 0
+    for t in range(steps):
+        action = int(rng.integers(n_actions))
+        out_s = stock.step(action)
+        out_f = fast.step(action)
+        where = f"at step {t} (seed {seed}, {env_id}, {config})"
+        assert out_s[0].dtype == out_f[0].dtype
+        assert out_s[0].tobytes() == out_f[0].tobytes(), f"observation differs {where}"
+        assert out_s[1] == out_f[1], f"reward differs {where}"
+        assert out_s[2] == out_f[2], f"terminated differs {where}"
+        assert out_s[3] == out_f[3], f"truncated differs {where}"
+        assert out_s[4] == out_f[4], f"info differs {where}"
+        assert_same_state(stock, fast, where)
+        counters["steps"] += 1
+        counters["crashed_steps"] += bool(out_s[4]["crashed"])
+        if out_s[2] or out_s[3]:
+            after_done += 1
+            if after_done > extra_steps_after_done:
+                break
+    stock.close()
+    fast.close()
+    return counters
+
+
+# --------------------------------------------------------------------------- exact helpers
+
+
+def test_exact_scalar_helpers_match_numpy():
+    assert _exact.ZERO_SHORTCUTS_EXACT and _exact.CLIP_EXACT
+    values = [-0.0, 0.0, 0.25, -0.25, 1.0, -1.0, 3.0, math.inf, -math.inf, math.nan]
+    for x, lo, hi in itertools.product(values, repeat=3):
+        got, want = float(_exact.clip(x, lo, hi)), float(np.clip(x, lo, hi))
+        assert (got != got and want != want) or (
+            got == want and math.copysign(1, got) == math.copysign(1, want)
+        ), (x, lo, hi)
+    rng = np.random.default_rng(0)
+    for x in [*rng.normal(0, 1, 200).tolist(), 0.0, -0.0]:
+        for mine, ref in (
+            (_exact.sin, np.sin),
+            (_exact.cos, np.cos),
+            (_exact.tan, np.tan),
+            (_exact.arctan, np.arctan),
+        ):
+            assert np.float64(mine(x)).tobytes() == np.float64(ref(x)).tobytes()
+        y = max(-1.0, min(1.0, x))
+        assert np.float64(_exact.arcsin(y)).tobytes() == np.float64(np.arcsin(y)).tobytes()
+
+
+# --------------------------------------------------------------------------- bit-identity
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_highway_v0_default_actions(seed):
+    # 5 meta-actions; short episodes keep the stock env (~5 steps/s) affordable
+    compare("highway-v0", {"duration": 10}, seed, steps=11)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_highway_v0_lateral_actions(seed):
+    compare("highway-v0", {"duration": 10, "action": LATERAL}, seed, steps=11)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_highway_fast_v0(seed):
+    actions = LATERAL if seed % 2 else {"type": "DiscreteMetaAction"}
+    compare("highway-fast-v0", {"action": actions}, seed, steps=31)  # full 30 s episodes
+
+
+def test_dense_traffic_with_crashes():
+    # 90 vehicles, high density, fast ego: crashes happen, and stepping continues afterwards
+    config = {
+        "vehicles_count": 90,
+        "vehicles_density": 2.5,
+        "duration": 6,
+        "lanes_count": 4,
+    }
+    crashed = 0
+    for seed in (0, 1):
+        crashed += compare("highway-v0", config, seed, steps=7)["crashed_steps"]
+    assert crashed > 0, "the dense scenario is meant to exercise crashes"
+
+
+def test_crashes_and_stepping_after_termination_fast_v0():
+    config = {"vehicles_count": 40, "vehicles_density": 3, "lanes_count": 2, "duration": 25}
+    crashed = 0
+    for seed in range(4):
+        crashed += compare("highway-fast-v0", config, seed, steps=26)["crashed_steps"]
+    assert crashed > 0
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        {"observation": {"type": "Kinematics", "normalize": False}},
+        {"observation": {"type": "Kinematics", "absolute": True, "see_behind": True}},
+        {"observation": {"type": "Kinematics", "vehicles_count": 8, "order": "shuffled"}},
+        {
+            "observation": {
+                "type": "Kinematics",
+                "features": ["presence", "x", "y", "vx", "vy", "heading", "cos_h", "sin_h"],
+                "absolute": False,
+            }
+        },
+        # features outside the fast set go through the stock to_dict()
+        {"observation": {"type": "Kinematics", "features": ["x", "y", "long_off", "lat_off"]}},
+        {"observation": {"type": "Kinematics", "features": ["presence", "vx"], "clip": False}},
+        {"simulation_frequency": 10, "policy_frequency": 2, "lanes_count": 5},
+        {"vehicles_count": 30, "vehicles_density": 1.5, "lanes_count": 2, "right_lane_reward": 0.3},
+        {"neighbour_vehicles_connected_lanes": True, "lanes_count": 4},
+        # a non-Kinematics observation simply stays stock
+        {"observation": {"type": "TimeToCollision", "horizon": 5}},
+    ],
+    ids=lambda c: ",".join(sorted(c)),
+)
+def test_configs_fast_v0(config):
+    compare("highway-fast-v0", config, seed=7, steps=25)
+
+
+def test_other_vehicles_type_not_accelerated_still_identical():
+    config = {"other_vehicles_type": "highway_env.vehicle.behavior.LinearVehicle"}
+    compare("highway-fast-v0", config, seed=5, steps=20)
+
+
+def test_reset_sequence_identical():
+    stock = make_highway("highway-fast-v0", fast_sim=False)
+    fast = make_highway("highway-fast-v0", fast_sim=True)
+    for seed in (11, None, None):
+        obs_s, _ = stock.reset(seed=seed)
+        obs_f, _ = fast.reset(seed=seed)
+        assert obs_s.tobytes() == obs_f.tobytes()
+        for _ in range(5):
+            out_s, out_f = stock.step(1), fast.step(1)
+            assert out_s[0].tobytes() == out_f[0].tobytes()
+            assert out_s[1:] == out_f[1:]
+        assert_same_state(stock, fast, f"after reset({seed})")
+
+
+# --------------------------------------------------------------------------- isolation / API
+
+
+def test_stock_env_unaffected_after_fast_env():
+    fast = make_highway("highway-v0", {"duration": 2})
+    fast.reset(seed=0)
+    fast.step(1)
+    assert type(fast.unwrapped.road).__module__.startswith("safelane.")
+
+    for env in (
+        gym.make("highway-v0", config={"duration": 2}),
+        make_highway("highway-fast-v0", fast_sim=False),
+    ):
+        env.reset(seed=0)
+        env.step(1)
+        u = env.unwrapped
+        assert type(u) in (HighwayEnv, HighwayEnvFast)
+        assert type(u.road) is Road
+        assert type(u.road.network) is RoadNetwork
+        assert type(u.observation_type) is KinematicObservation
+        assert {type(v) for v in u.road.vehicles} == {IDMVehicle, MDPVehicle}
+        for lane in u.road.network.lanes_list():
+            assert "_safelane_axis" not in lane.__dict__
+        env.close()
+
+    # highway-env's classes themselves are untouched
+    for cls in (Road, RoadNetwork, IDMVehicle, MDPVehicle, KinematicObservation, HighwayEnv):
+        for name, attr in vars(cls).items():
+            func = getattr(attr, "__func__", attr)
+            module = getattr(func, "__module__", None)
+            if callable(func) and module is not None:
+                assert module.startswith("highway_env"), (cls, name, module)
+
+
+def test_make_highway_api():
+    assert "1.12.1" in FAST_SIM_VERIFIED_VERSIONS
+    assert isinstance(FAST_SIM_VERIFIED_VERSIONS, tuple)
+    with pytest.raises(ValueError, match="intersection-v0"):
+        make_highway("intersection-v0")
+    env = make_highway("highway-fast-v0", {"lanes_count": 2}, render_mode=None)
+    assert env.unwrapped.config["lanes_count"] == 2
+    assert env.unwrapped.config["simulation_frequency"] == 5  # highway-fast-v0 default kept
+    assert isinstance(env.unwrapped, HighwayEnvFast)
+    stock = make_highway("highway-v0", fast_sim=False)
+    assert type(stock.unwrapped) is HighwayEnv
+    assert safelane.sim.make_highway is make_highway
+
+
+def test_unverified_version_warns_and_returns_stock(monkeypatch):
+    monkeypatch.setattr(highway_env, "__version__", "0.0.0-unverified")
+    assert not fast_sim_exact()
+    with pytest.warns(UserWarning, match="not a verified version"):
+        env = make_highway("highway-fast-v0")
+    assert type(env.unwrapped) is HighwayEnvFast
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert type(make_highway("highway-fast-v0", fast_sim=False).unwrapped) is HighwayEnvFast
+
+
+def test_pickle_roundtrip():
+    env = make_highway("highway-fast-v0")
+    env.reset(seed=3)
+    env.step(0)
+    clone = pickle.loads(pickle.dumps(env))
+    for action in (1, 2, 3, 0):
+        a, b = env.step(action), clone.step(action)
+        assert a[0].tobytes() == b[0].tobytes()
+        assert a[1:] == b[1:]
+
+
+def _rollout_in_child(env_id: str, seed: int, actions: list[int]) -> list[bytes]:
+    env = make_highway(env_id, {"duration": 5})
+    obs, _ = env.reset(seed=seed)
+    out = [obs.tobytes()]
+    for a in actions:
+        out.append(env.step(a)[0].tobytes())
+    return out
+
+
+def test_constructible_in_spawned_subprocess():
+    actions = [1, 0, 2, 3, 4]
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(1) as pool:
+        child = pool.apply(_rollout_in_child, ("highway-fast-v0", 4, actions))
+    stock = make_highway("highway-fast-v0", {"duration": 5}, fast_sim=False)
+    obs, _ = stock.reset(seed=4)
+    expected = [obs.tobytes()] + [stock.step(a)[0].tobytes() for a in actions]
+    assert child == expected
