@@ -14,6 +14,7 @@ defaults:
 experiment_name: full  # set by the experiment presets; names runs and reports
 seed: 0
 progress_bar: true
+resume: true          # rerun in the same run directory (hydra.run.dir=...) to continue from its last checkpoint
 
 eval:                   # greedy evaluation episodes during and after training
   interval_frames: 1000

@@ -1,15 +1,23 @@
-"""Checkpoints written atomically (temporary file, then rename), keeping the last K."""
+"""Checkpoints written atomically, keeping the last K.
+
+A checkpoint at ``F`` frames is ``checkpoint_<F>.pt`` (agent, optimizer, schedules, counters, RNG
+states, the simulator and collector state, the config) plus, for resuming, ``replay_<F>/`` (the
+replay buffer's ``dumps``: contents and priorities). Each is written under a temporary name and
+renamed; the ``.pt`` comes last, so a checkpoint exists only once it is complete, and a kill at any
+moment leaves the previous one intact.
+"""
 
 from __future__ import annotations
 
 import os
 import re
+import shutil
 from pathlib import Path
 from typing import Any
 
 import torch
 
-_NAME = re.compile(r"checkpoint_(\d+)\.pt$")
+_NAME = re.compile(r"^checkpoint_(\d+)\.pt$")
 
 
 class CheckpointError(RuntimeError):
@@ -17,38 +25,55 @@ class CheckpointError(RuntimeError):
 
 
 class CheckpointManager:
-    """Saves ``checkpoint_<frames>.pt`` files in ``directory``; a kill mid-write leaves the
-    previous checkpoint intact because the file appears only by ``os.replace``."""
-
     def __init__(self, directory: Path, keep: int = 3):
         self.directory = Path(directory)
         self.keep = max(int(keep), 1)
 
-    def paths(self) -> list[Path]:
-        """Existing checkpoints, oldest first."""
+    def frames(self) -> list[int]:
+        """Frame counts of the complete checkpoints, oldest first."""
         if not self.directory.is_dir():
             return []
-        found = [
-            (int(m.group(1)), p) for p in self.directory.iterdir() if (m := _NAME.search(p.name))
-        ]
-        return [p for _, p in sorted(found)]
+        found = (_NAME.match(p.name) for p in self.directory.iterdir())
+        return sorted(int(m.group(1)) for m in found if m)
+
+    def path(self, frames: int) -> Path:
+        return self.directory / f"checkpoint_{frames}.pt"
+
+    def replay_path(self, frames: int) -> Path:
+        return self.directory / f"replay_{frames}"
 
     def latest(self) -> Path | None:
-        paths = self.paths()
-        return paths[-1] if paths else None
+        frames = self.frames()
+        return self.path(frames[-1]) if frames else None
 
-    def save(self, state: dict[str, Any], frames: int) -> Path:
+    def save(self, state: dict[str, Any], frames: int, replay_buffer=None) -> Path:
         self.directory.mkdir(parents=True, exist_ok=True)
-        path = self.directory / f"checkpoint_{frames}.pt"
-        tmp = path.with_suffix(".pt.tmp")
+        if replay_buffer is not None:
+            replay = self.replay_path(frames)
+            tmp_replay = replay.with_name(replay.name + ".tmp")
+            for stale in (tmp_replay, replay):
+                shutil.rmtree(stale, ignore_errors=True)
+            replay_buffer.dumps(tmp_replay)
+            os.replace(tmp_replay, replay)
+        path = self.path(frames)
+        tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as f:
             torch.save(state, f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-        for old in self.paths()[: -self.keep]:
-            old.unlink()
+        self._prune()
         return path
+
+    def _prune(self) -> None:
+        kept = set(self.frames()[-self.keep :])
+        for entry in self.directory.iterdir():
+            match = re.match(r"^(?:checkpoint|replay)_(\d+)", entry.name)
+            if match and int(match.group(1)) not in kept:
+                if entry.is_dir():
+                    shutil.rmtree(entry, ignore_errors=True)
+                else:
+                    entry.unlink(missing_ok=True)
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:

@@ -9,8 +9,9 @@ from typing import Any
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless pygame, before highway-env imports it
 
 import highway_env  # noqa: E402, F401  (registers highway-v0 and highway-fast-v0)
-from torchrl.envs import Compose, EnvBase, GymEnv, TransformedEnv  # noqa: E402
+from torchrl.envs import Compose, EnvBase, GymEnv, GymWrapper, TransformedEnv  # noqa: E402
 
+from safelane.sim import make_highway  # noqa: E402
 from safelane.transforms import (  # noqa: E402
     KINEMATICS_OBSERVATION,
     AdaptiveSafetyReward,
@@ -19,11 +20,7 @@ from safelane.transforms import (  # noqa: E402
     NormalizeKinematics,
     SafetyFeatures,
 )
-
-ENV_IDS = ("highway-v0", "highway-fast-v0")
-#: ``lateral``: the paper's 3 actions (0 = change to the left lane, 1 = keep lane, 2 = change to the
-#: right lane; the speed is held by highway-env's controller). ``meta``: highway-env's 5 meta-actions.
-ACTION_SETS = ("lateral", "meta")
+from safelane.validation import ACTION_SETS, ENV_IDS  # noqa: E402
 
 
 def highway_config(env_cfg: Mapping[str, Any]) -> dict:
@@ -51,8 +48,16 @@ def highway_config(env_cfg: Mapping[str, Any]) -> dict:
 
 
 def make_base_env(env_cfg: Mapping[str, Any], device: str = "cpu") -> EnvBase:
-    """highway-env as a TorchRL env (physical-unit observation, info keys with specs)."""
-    env = GymEnv(env_cfg["id"], config=highway_config(env_cfg), device=device)
+    """highway-env as a TorchRL env (physical-unit observation, info keys with specs).
+
+    With ``env.fast_sim`` (the default), the simulation runs on SafeLane's accelerated backend,
+    bit-identical to stock highway-env (:mod:`safelane.sim`); ``env.fast_sim=false`` is the stock one.
+    """
+    config = highway_config(env_cfg)
+    if env_cfg.get("fast_sim", False):
+        env = GymWrapper(make_highway(env_cfg["id"], config=config, fast_sim=True), device=device)
+    else:
+        env = GymEnv(env_cfg["id"], config=config, device=device)
     return env.set_info_dict_reader(HighwayInfoReader())
 
 

@@ -13,7 +13,8 @@ from torchrl.data import (
 )
 from torchrl.data.replay_buffers.scheduler import LinearScheduler
 
-REPLAY_KINDS = ("prioritized", "uniform")
+from safelane.validation import REPLAY_KINDS
+
 #: Where the replay priority |TD error| is written before the buffer's priorities are updated.
 PRIORITY_KEY = "td_error_abs"
 

@@ -7,6 +7,7 @@ duration: 40            # [s]
 policy_frequency: 1     # [Hz] decisions per second
 simulation_frequency: 15  # [Hz]
 actions: lateral        # lateral: 3 actions (left, keep lane, right); meta: highway-env's 5 meta-actions
+fast_sim: true          # SafeLane's accelerated simulation, bit-identical to highway-env's (false: stock)
 observation_vehicles: 10  # rows of the Kinematics observation (ego first)
 features:               # SafetyFeatures arguments
   perception_range: 100.0  # [m] gap reported when there is no vehicle

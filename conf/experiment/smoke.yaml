@@ -6,6 +6,8 @@ defaults:
 
 experiment_name: smoke
 progress_bar: false
+replay:
+  capacity: 1000
 env:
   vehicles_count: 10
   duration: 10

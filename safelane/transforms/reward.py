@@ -17,6 +17,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
 from safelane.transforms._common import keep_where_not_reset
+from safelane.validation import REWARD_NON_NEGATIVE, REWARD_POSITIVE, check_reward_arguments
 
 REWARD_TERM_KEYS = ("reward_progress", "reward_safety", "reward_comfort", "reward_efficiency")
 THRESHOLD_KEYS = ("ttc_threshold", "headway_threshold")
@@ -112,39 +113,11 @@ class AdaptiveSafetyReward(Transform):
         env_reward_key: str | None = "env_reward",
         crashed_key: str = "crashed",
     ):
-        non_negative = {
-            "progress_weight": progress_weight,
-            "collision_penalty": collision_penalty,
-            "ttc_weight": ttc_weight,
-            "headway_weight": headway_weight,
-            "cut_in_weight": cut_in_weight,
-            "boundary_weight": boundary_weight,
-            "lane_change_weight": lane_change_weight,
-            "repeat_lane_change_weight": repeat_lane_change_weight,
-            "speed_change_weight": speed_change_weight,
-            "threshold_density_gain": threshold_density_gain,
-            "threshold_speed_gain": threshold_speed_gain,
-            "penalty_density_gain": penalty_density_gain,
-        }
-        for name, value in non_negative.items():
-            if not value >= 0:
-                raise ValueError(f"reward.{name} must be >= 0, got {value}")
-        positive = {
-            "ttc_threshold": ttc_threshold,
-            "headway_threshold": headway_threshold,
-            "lane_change_window": lane_change_window,
-            "speed_change_scale": speed_change_scale,
-            "reference_density": reference_density,
-            "reference_speed": reference_speed,
-        }
-        for name, value in positive.items():
-            if not value > 0:
-                raise ValueError(f"reward.{name} must be > 0, got {value}")
+        check_reward_arguments(
+            {k: v for k, v in locals().items() if k in REWARD_NON_NEGATIVE + REWARD_POSITIVE}
+            | {"speed_range": speed_range}
+        )
         low, high = (float(v) for v in speed_range)
-        if not high > low:
-            raise ValueError(
-                f"reward.speed_range must be [low, high] with high > low, got {speed_range}"
-            )
         in_keys = [reward_key, crashed_key, *_FEATURE_IN_KEYS]
         out_keys = [reward_key, *REWARD_TERM_KEYS, *THRESHOLD_KEYS]
         if env_reward_key is not None:

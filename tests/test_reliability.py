@@ -1,0 +1,235 @@
+"""Reliable runs: resume after SIGKILL, atomic checkpoints, validated configs, determinism."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import REPO_ROOT
+
+from safelane.checkpoint import CheckpointError, CheckpointManager, load_checkpoint
+
+RUN = [
+    "experiment=smoke",
+    "budget.total_frames=200",
+    "budget.frames_per_batch=20",
+    "budget.init_random_frames=40",
+    "budget.updates_per_batch=4",
+    "checkpoint.interval_frames=20",
+    "checkpoint.keep=2",
+    "eval.interval_frames=100",
+    "replay.capacity=500",
+]
+
+
+def command(*args):
+    return [sys.executable, str(REPO_ROOT / "train.py"), *args]
+
+
+def environment():
+    return dict(os.environ, SDL_VIDEODRIVER="dummy")
+
+
+def train(run_dir, *args, timeout=300):
+    return subprocess.run(
+        command(*RUN, *args, f"hydra.run.dir={run_dir}"),
+        capture_output=True,
+        text=True,
+        env=environment(),
+        timeout=timeout,
+    )
+
+
+def kill_after_checkpoint(run_dir: Path, frames: int, *args) -> None:
+    """Start training, SIGKILL it as soon as ``checkpoint_<frames>.pt`` exists."""
+    process = subprocess.Popen(
+        command(*RUN, *args, f"hydra.run.dir={run_dir}"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=environment(),
+    )
+    target = run_dir / "checkpoints" / f"checkpoint_{frames}.pt"
+    deadline = time.time() + 240
+    while not target.exists():
+        assert process.poll() is None, "training ended before it could be killed"
+        assert time.time() < deadline
+        time.sleep(0.02)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+
+
+def final_weights(run_dir: Path) -> dict:
+    state = load_checkpoint(CheckpointManager(run_dir / "checkpoints").latest())
+    return state
+
+
+def logs(run_dir: Path) -> dict[str, list[str]]:
+    root = run_dir / "logs" / "scalars"
+    out = {
+        str(p.relative_to(root)): p.read_text().splitlines()
+        for p in sorted(root.rglob("*.csv"))
+        if not str(p.relative_to(root)).startswith("time")  # wall clock
+    }
+    out["episodes.csv"] = (run_dir / "episodes.csv").read_text().splitlines()
+    return out
+
+
+def assert_same_weights(a: dict, b: dict) -> None:
+    for part in ("actor", "loss_module"):
+        assert a[part].keys() == b[part].keys()
+        for key in a[part]:
+            assert torch.equal(a[part][key], b[part][key]), f"{part}.{key} differs"
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("uninterrupted") / "run"
+    out = train(run_dir)
+    assert out.returncode == 0, out.stderr
+    return run_dir
+
+
+def test_same_seed_twice_gives_identical_logs_and_weights(uninterrupted, tmp_path):
+    out = train(tmp_path / "again")
+    assert out.returncode == 0, out.stderr
+    assert logs(tmp_path / "again") == logs(uninterrupted)
+    assert_same_weights(final_weights(tmp_path / "again"), final_weights(uninterrupted))
+
+
+def test_fast_and_stock_simulation_train_identically(uninterrupted, tmp_path):
+    out = train(tmp_path / "stock", "env.fast_sim=false")
+    assert out.returncode == 0, out.stderr
+    assert logs(tmp_path / "stock") == logs(uninterrupted)
+    assert_same_weights(final_weights(tmp_path / "stock"), final_weights(uninterrupted))
+
+
+def test_resume_after_two_sigkills_matches_the_uninterrupted_run(uninterrupted, tmp_path):
+    run_dir = tmp_path / "killed"
+    kill_after_checkpoint(run_dir, 40)  # during the random warm-up frames
+    kill_after_checkpoint(run_dir, 120)  # later, while learning
+    out = train(run_dir)  # the same command again: resumes from the last checkpoint
+    assert out.returncode == 0, out.stderr
+    assert "resuming" in out.stdout
+    state = final_weights(run_dir)
+    assert state["counters"]["frames"] == 200
+    resumed_logs, reference = logs(run_dir), logs(uninterrupted)
+    for name, rows in resumed_logs.items():
+        steps = [row.split(",")[0 if name != "episodes.csv" else 0] for row in rows]
+        assert len(steps) == len(set(steps)), f"duplicated rows in {name}"
+    assert resumed_logs == reference  # nothing missing, nothing repeated
+    assert_same_weights(state, final_weights(uninterrupted))
+    # only the last K checkpoints are kept, each complete
+    names = sorted(p.name for p in (run_dir / "checkpoints").iterdir())
+    assert names == ["checkpoint_180.pt", "checkpoint_200.pt", "replay_180", "replay_200"]
+
+
+def test_resuming_a_finished_run_does_nothing(uninterrupted):
+    before = logs(uninterrupted)
+    out = train(uninterrupted)
+    assert out.returncode == 0, out.stderr
+    assert "nothing to do" in out.stdout
+    assert logs(uninterrupted) == before
+
+
+def test_resume_refuses_a_different_config(uninterrupted):
+    out = train(uninterrupted, "agent.lr=0.5")
+    assert out.returncode == 2
+    assert out.stderr.strip().count("\n") == 0
+    assert "agent.lr" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_resume_false_refuses_to_overwrite(uninterrupted):
+    out = train(uninterrupted, "resume=false")
+    assert out.returncode == 2 and "resume=true" in out.stderr
+
+
+def test_kill_during_checkpoint_write_keeps_previous(tmp_path):
+    manager = CheckpointManager(tmp_path, keep=2)
+    manager.save({"config": {}, "actor": {}, "observation_size": 1, "num_actions": 1}, 10)
+    # a write killed midway leaves only a temporary file behind
+    (tmp_path / "checkpoint_20.pt.tmp").write_bytes(b"partial")
+    assert manager.latest() == tmp_path / "checkpoint_10.pt"
+    assert load_checkpoint(manager.latest())["observation_size"] == 1
+
+
+@pytest.mark.parametrize("damage", ["truncate", "random"])
+def test_corrupt_checkpoint_is_detected(uninterrupted, tmp_path, damage):
+    good = CheckpointManager(uninterrupted / "checkpoints").latest()
+    bad = tmp_path / "checkpoint_200.pt"
+    data = good.read_bytes()
+    bad.write_bytes(data[: len(data) // 2] if damage == "truncate" else os.urandom(len(data)))
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        load_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+    # resuming a run whose latest checkpoint is damaged fails with one line
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints").mkdir(parents=True)
+    (run_dir / "checkpoints" / "checkpoint_200.pt").write_bytes(bad.read_bytes())
+    out = train(run_dir)
+    assert out.returncode == 2
+    assert out.stderr.startswith("error:") and "corrupt or truncated" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(tmp_path):
+    run_dir = tmp_path / "diverging"
+    out = train(run_dir, "agent.lr=1e30")
+    assert out.returncode == 3, out.stderr
+    assert "non-finite" in out.stderr and "Traceback" not in out.stderr
+    kept = CheckpointManager(run_dir / "checkpoints").latest()
+    assert kept is not None
+    state = load_checkpoint(kept)
+    assert all(torch.isfinite(v).all() for v in state["actor"].values())
+
+
+BAD_INPUTS = [
+    ("agent.gamma=0", "agent.gamma"),
+    ("agent.gamma=1.5", "agent.gamma"),
+    ("agent.lr=-0.001", "agent.lr"),
+    ("replay.alpha=-0.5", "replay.alpha"),
+    ("replay.beta_start=1.5", "replay.beta_start"),
+    ("replay.beta_end=-0.1", "replay.beta_end"),
+    ("agent.tau=0", "agent.tau"),
+    ("agent.tau=1.5", "agent.tau"),
+    ("agent.eps_end=0.9", "agent.eps_end"),  # above eps_start ...
+    ("budget.frames_per_batch=400", "budget.frames_per_batch"),  # > total_frames (200)
+    ("eval.episodes=0", "eval.episodes"),
+    ("env.id=merge-v0", "env.id"),
+    ("reward=fancy", "reward/fancy"),
+    ("experiment=fancy", "experiment/fancy"),
+    ("reward.ttc_weight=-1", "reward.ttc_weight"),
+    ("reward.collision_penalty=-5", "reward.collision_penalty"),
+    ("agent.lrr=0.1", "agent.lrr"),
+    ("env.lanes_count=0", "env.lanes_count"),
+    ("replay.kind=lifo", "replay.kind"),
+]
+
+
+@pytest.mark.parametrize("override, key", BAD_INPUTS)
+def test_bad_input_fails_fast_with_one_line(tmp_path, override, key):
+    run_dir = tmp_path / "run"
+    args = [override, "agent.eps_start=0.5"] if "eps_end" in override else [override]
+    out = train(run_dir, *args, timeout=60)
+    assert out.returncode == 2, out.stderr
+    message = out.stderr.strip()
+    assert message.startswith("error:") and "\n" not in message, message
+    assert key in message and "Traceback" not in message
+    assert not run_dir.exists(), "no run directory is left behind"
+
+
+def test_bad_input_in_a_sweep_fails_before_any_run(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    out = subprocess.run(
+        command("-m", "experiment=full,fancy", "seed=0", f"hydra.sweep.dir={sweep_dir}", *RUN[1:]),
+        capture_output=True,
+        text=True,
+        env=environment(),
+        timeout=60,
+    )
+    assert out.returncode == 2 and "experiment/fancy" in out.stderr
+    assert not sweep_dir.exists()
