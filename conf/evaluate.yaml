@@ -1,0 +1,17 @@
+# python evaluate.py checkpoint=outputs/full/seed0/<time>/checkpoints/checkpoint_5000.pt
+# python evaluate.py sweep_dir=multirun/<time>            # every run of a training sweep
+# python evaluate.py sweep_dir=multirun/<time> eval=smoke  # a tiny grid (tests)
+defaults:
+  - eval: default
+  - _self_
+
+checkpoint: null          # one checkpoint_<frames>.pt ...
+sweep_dir: null           # ... or a training sweep: the latest checkpoint of every run below it
+output_dir: ${hydra:runtime.output_dir}  # episodes.csv, report.md and the plots go here
+include_rule_based: true  # also evaluate the rule-based baselines of eval.rule_policies
+
+hydra:
+  run:
+    dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false
