@@ -3,9 +3,11 @@
     python benchmarks/bench_train.py                      # highway-fast-v0, full model
     python benchmarks/bench_train.py --frames 2000 --runs 3 env=highway
 
-Prints medians over ``--runs`` runs of: stock highway-env ``gym.step`` with random actions,
-SafeLane's TorchRL env (transforms included) with random actions, and the full training loop
-(collector, replay, ``updates_per_batch`` Double-DQN updates per batch).
+Prints medians over ``--runs`` runs, each with the stock and the fast simulation backend
+(``env.fast_sim``), of: highway-env's ``gym.step`` with random actions, SafeLane's TorchRL env
+(transforms included) with random actions, and the full training loop (collector, replay,
+``updates_per_batch`` Double-DQN updates per batch). The measurements are interleaved so that
+load from other processes hits them alike; compare the ratios.
 """
 
 from __future__ import annotations
@@ -19,18 +21,19 @@ from pathlib import Path
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
-import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
+from omegaconf import DictConfig, open_dict  # noqa: E402
 
 from safelane.env import highway_config, make_env  # noqa: E402
+from safelane.sim import make_highway  # noqa: E402
 from safelane.trainer import train  # noqa: E402
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 
 
 def gym_steps_per_second(cfg, steps: int, seed: int) -> float:
-    env = gym.make(cfg.env.id, config=highway_config(cfg.env))
+    env = make_highway(cfg.env.id, config=highway_config(cfg.env), fast_sim=cfg.env.fast_sim)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     start = time.perf_counter()
@@ -72,28 +75,38 @@ def main() -> None:
     ]
     with initialize_config_dir(CONF, version_base="1.3"):
         cfg = compose("config", overrides=overrides)
-    results = {
-        "gym env.step (stock highway-env)": [],
-        "SafeLane TorchRL env": [],
-        "training loop": [],
+    backends = {"stock": False, "fast": True}
+    measures = {
+        "gym env.step": gym_steps_per_second,
+        "SafeLane TorchRL env": torchrl_steps_per_second,
+        "training loop": lambda c, frames, seed: training_frames_per_second(c),
     }
+    results = {(m, b): [] for m in measures for b in backends}
     for run in range(args.runs):
-        results["gym env.step (stock highway-env)"].append(
-            gym_steps_per_second(cfg, args.frames, run)
-        )
-        results["SafeLane TorchRL env"].append(torchrl_steps_per_second(cfg, args.frames, run))
-        results["training loop"].append(training_frames_per_second(cfg))
-    raw = statistics.median(results["gym env.step (stock highway-env)"])
+        for (measure, backend), values in results.items():
+            values.append(measures[measure](with_backend(cfg, backends[backend]), args.frames, run))
+    raw = statistics.median(results[("gym env.step", "stock")])
     print(
         f"\n{cfg.env.id}, {args.frames} frames x {args.runs} runs, "
         f"{cfg.budget.updates_per_batch} updates per {cfg.budget.frames_per_batch} frames"
     )
-    print("| what | median frames/s | runs | ratio to raw env |")
-    print("|---|---|---|---|")
-    for name, values in results.items():
+    print("| what | simulation | median frames/s | runs | ratio to stock gym env.step |")
+    print("|---|---|---:|---|---:|")
+    for (measure, backend), values in results.items():
         median = statistics.median(values)
         runs = ", ".join(f"{v:.1f}" for v in values)
-        print(f"| {name} | {median:.1f} | {runs} | {median / raw:.2f} |")
+        print(f"| {measure} | {backend} | {median:.1f} | {runs} | {median / raw:.2f} |")
+    for measure in measures:
+        fast = statistics.median(results[(measure, "fast")])
+        stock = statistics.median(results[(measure, "stock")])
+        print(f"{measure}: fast/stock = {fast / stock:.2f}x")
+
+
+def with_backend(cfg: DictConfig, fast_sim: bool) -> DictConfig:
+    cfg = cfg.copy()
+    with open_dict(cfg):
+        cfg.env.fast_sim = fast_sim
+    return cfg
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from safelane.agent import (
     make_optimizer,
     make_target_updater,
 )
-from safelane.checkpoint import CheckpointManager, load_checkpoint
+from safelane.checkpoint import CheckpointError, CheckpointManager, load_checkpoint
 from safelane.env import make_env
 from safelane.replay import make_beta_schedule, make_replay_buffer, update_priorities
 from safelane.transforms import REWARD_TERM_KEYS
@@ -250,7 +250,10 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
 
     frames = episodes = updates = 0
     resumed = None
-    if resume_from is not None:
+    if resume_from is None:  # a run killed before its first checkpoint starts over
+        episode_log.truncate(0)
+        truncate_scalar_logs(run_dir, 0)
+    else:
         resumed = load_checkpoint(resume_from)
         changed = config_differences(resumed["config"], config)
         if changed:
@@ -266,7 +269,13 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         frames, episodes, updates = (
             resumed["counters"][k] for k in ("frames", "episodes", "updates")
         )
-        replay_buffer.loads(checkpoints.replay_path(frames))
+        try:
+            replay_buffer.loads(checkpoints.replay_path(frames))
+        except Exception as error:  # missing or damaged replay_<frames>/ directory
+            raise CheckpointError(
+                f"replay buffer {checkpoints.replay_path(frames)} of {resume_from} cannot be "
+                f"loaded ({type(error).__name__})"
+            ) from None
         if beta_schedule is not None:
             beta_schedule.load_state_dict(resumed["beta_schedule"])
             replay_buffer.sampler.beta = resumed["beta"]
@@ -319,7 +328,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     )
     recent_returns: deque[float] = deque(maxlen=20)
     recent_collisions: deque[float] = deque(maxlen=20)
-    start, start_frames = time.perf_counter(), frames
+    start, start_frames, paused = time.perf_counter(), frames, 0.0
     progress = tqdm.tqdm(
         total=total_frames, initial=frames, unit="frame", disable=not cfg.progress_bar
     )
@@ -363,20 +372,19 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         egreedy.step(data.numel())
         collector.update_policy_weights_()
 
-        fps = (frames - start_frames) / (time.perf_counter() - start)
+        fps = (frames - start_frames) / (time.perf_counter() - start - paused)
         metrics["train/epsilon"] = egreedy.eps.item()
         metrics["time/fps"] = fps  # wall clock: the only logged value that is not deterministic
         if beta_schedule is not None:
             metrics["train/beta"] = float(replay_buffer.sampler.beta)
-        if crossed(frames, data.numel(), interval_eval) and frames < total_frames:
-            evaluation = evaluate_greedy(eval_env, actor, eval_seeds, metric_keys)
-            metrics.update({f"eval/{name}": value for name, value in evaluation.items()})
-        if frames == total_frames:
+        paused_from = time.perf_counter()  # evaluation and checkpoints are not counted in fps
+        if crossed(frames, data.numel(), interval_eval) or frames == total_frames:
             final = evaluate_greedy(eval_env, actor, eval_seeds, metric_keys)
             metrics.update({f"eval/{name}": value for name, value in final.items()})
         log(logger, metrics, frames)
         if crossed(frames, data.numel(), interval_checkpoint) or frames == total_frames:
             path = save_checkpoint()
+        paused += time.perf_counter() - paused_from
 
         progress.update(data.numel())
         progress.set_postfix(
@@ -387,7 +395,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         )
     progress.close()
     collector.shutdown()
-    loop_fps = (frames - start_frames) / (time.perf_counter() - start)
+    loop_fps = (frames - start_frames) / (time.perf_counter() - start - paused)
     env.close()
     eval_env.close()
     final["fps"] = loop_fps

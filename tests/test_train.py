@@ -14,6 +14,7 @@ from safelane.checkpoint import load_checkpoint
 PRESETS = ["baseline", "full", "no_adaptive", "no_per", "single_objective"]
 SMALL = [
     "budget=smoke",
+    "replay.capacity=1000",
     "env.vehicles_count=10",
     "env.duration=10",
     "eval.episodes=1",
@@ -100,6 +101,9 @@ def test_train_adaptive_prioritized_logs_and_checkpoints(tmp_path):
     assert epsilon == sorted(epsilon, reverse=True)
     checkpoint = load_checkpoint(run_dir / "checkpoints" / "checkpoint_60.pt")
     assert checkpoint["counters"]["frames"] == 60
+    header, *episodes = (run_dir / "episodes.csv").read_text().splitlines()
+    assert header.startswith("episode,frame,episode_return,episode_env_return")
+    assert len(episodes) == checkpoint["counters"]["episodes"] > 0
     assert checkpoint["config"]["reward"]["name"] == "adaptive"
     assert {"actor", "loss_module", "optimizer", "egreedy"} <= checkpoint.keys()
     target_keys = [k for k in checkpoint["loss_module"] if k.startswith("target_value_network")]
