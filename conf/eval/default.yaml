@@ -7,7 +7,8 @@ episodes_per_cell: 10
 seed_base: 1000000               # evaluation seeds: seed_base .. seed_base + episodes_per_cell - 1;
                                  # must be disjoint from every agent's training seeds (checked)
 max_steps: 10000                 # rollout cap (highway-env truncates at env.duration long before)
-env_overrides: {}                # applied to every agent's training env config (e.g. duration: 20)
+env_overrides:                   # applied to every agent's training env config (e.g. duration: 20)
+  fast_sim: true                 # the accelerated, bit-identical simulation (false: stock highway-env)
 metrics:                         # reward-independent safety counts (thresholds in seconds)
   ttc_thresholds: [1.5, 3.0]
   headway_thresholds: [1.0]
