@@ -83,3 +83,40 @@ def test_parallel_rollout_reward_is_sum_of_terms_and_crashes_are_penalised(compo
     assert (step["reward_safety"][~crashed] > -collision_penalty).all()
     # highway-env's own reward is kept, and differs from ours
     assert not torch.allclose(step["env_reward"], step["reward"])
+
+
+def test_transforms_over_a_parallel_env_keep_per_env_state_across_partial_resets(compose_config):
+    """The transforms outside ``ParallelEnv``: the collector resets only the envs that are done."""
+    from torchrl.collectors import Collector
+    from torchrl.envs import TransformedEnv
+
+    from safelane.env import make_base_env, make_transforms
+
+    cfg = compose_config(
+        "env=highway_fast", "env.vehicles_density=2.5", "env.vehicles_count=30", "env.duration=15"
+    )
+    base = ParallelEnv(2, functools.partial(make_base_env, _plain(cfg.env)))
+    env = TransformedEnv(base, make_transforms(cfg.env, cfg.reward))
+    try:
+        env.set_seed(0)
+        torch.manual_seed(0)
+        collector = Collector(env, None, frames_per_batch=80, total_frames=80)
+        data = next(iter(collector))
+        collector.shutdown()
+    finally:
+        env.close(raise_if_closed=False)
+    step = data["next"]
+    done = step["done"].squeeze(-1)
+    assert (done[0] != done[1]).any(), "one env ends while the other goes on"
+    length = step["episode_length"].squeeze(-1)
+    since = step["steps_since_lane_change"].squeeze(-1)
+    changed = step["lane_change"].squeeze(-1)
+    for i in range(2):
+        for t in range(1, done.shape[1]):
+            if done[i, t - 1]:  # this env was reset: its counters restart
+                assert length[i, t] == 1
+                assert since[i, t] == 1000
+            else:  # the other env's reset did not touch it
+                assert length[i, t] == length[i, t - 1] + 1
+                assert since[i, t] == (1 if changed[i, t - 1] else min(since[i, t - 1] + 1, 1000))
+    torch.testing.assert_close(step["reward"], sum(step[key] for key in REWARD_TERM_KEYS))
