@@ -115,7 +115,8 @@ def optimisation_step(
 
     Returns the loss and the gradient norm before clipping. ``DQNLoss`` writes the squared TD
     error into ``sample["td_error"]`` and weights the loss by ``sample["priority_weight"]``
-    (prioritized replay's importance-sampling weights) when it is there.
+    (prioritized replay's importance-sampling weights) when it is there, as the weighted mean
+    ``sum(w * l) / sum(w)`` (self-normalised, rather than PER's ``mean(w / max(w) * l)``).
     """
     loss = loss_module(sample)["loss"]
     optimizer.zero_grad()
