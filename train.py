@@ -35,7 +35,7 @@ def main(cfg: DictConfig) -> float:
 
 
 if __name__ == "__main__":
-    from safelane.validation import validate_train_config
+    from safelane.validation import check_train_jobs, validate_train_config
 
-    preflight(sys.argv[1:], "config", validate_train_config)
+    preflight(sys.argv[1:], "config", validate_train_config, check_train_jobs)
     main()

@@ -24,6 +24,16 @@ _INFO_FLAGS = {
     "--shell-completion",
     "-sc",
 }
+_VALUE_FLAGS = {
+    "-cn",
+    "--config-name",
+    "-cp",
+    "--config-path",
+    "-cd",
+    "--config-dir",
+    "-p",
+    "--package",
+}
 _MAX_SWEEP = 500
 
 
@@ -49,25 +59,38 @@ def expand_overrides(overrides: Sequence[str]) -> list[list[str]]:
     return [list(c) for c in combos]
 
 
-def preflight(argv: Sequence[str], config_name: str, validate: Callable) -> None:
+def preflight(
+    argv: Sequence[str],
+    config_name: str,
+    validate: Callable,
+    check_jobs: Callable[[list, list[str], bool], None] | None = None,
+) -> None:
     """Compose and validate every job of the command line; exit with one line on the first error.
 
     Runs before Hydra creates any run directory, so bad input leaves nothing behind.
+    ``check_jobs(configs, hydra_overrides, multirun)`` may check the jobs together (e.g. their run dirs).
     """
     if any(arg.split("=")[0] in _INFO_FLAGS for arg in argv):
         return
-    overrides = [
-        a for a in argv if not a.startswith("-") and not a.startswith(("hydra.", "hydra/"))
-    ]
+    args = list(argv)
+    for i, arg in enumerate(argv):  # drop Hydra flags that take a separate value
+        if arg in _VALUE_FLAGS and i + 1 < len(argv):
+            args[i + 1] = "-"
+    overrides = [a for a in args if not a.startswith("-")]
+    hydra_overrides = [a for a in overrides if a.startswith(("hydra.", "hydra/"))]
+    overrides = [a for a in overrides if a not in hydra_overrides]
+    multirun = any(a in ("-m", "--multirun") for a in argv)
     try:
-        combos = (
-            expand_overrides(overrides)
-            if any(a in ("-m", "--multirun") for a in argv)
-            else [overrides]
-        )
+        combos = expand_overrides(overrides) if multirun else [overrides]
+    except Exception:  # glob(), interval() and other sweeps only Hydra's sweepers can list
+        return
+    try:
         with initialize_config_dir(CONF_DIR, version_base="1.3"):
-            for combo in combos:
-                validate(compose(config_name, overrides=combo))
+            configs = [compose(config_name, overrides=combo) for combo in combos]
+            for cfg in configs:
+                validate(cfg)
+        if check_jobs is not None:
+            check_jobs(configs, hydra_overrides, multirun)
     except Exception as error:  # Hydra's and ours: all are a bad command line here
         fail(str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__)
 

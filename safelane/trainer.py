@@ -7,6 +7,7 @@ then, logs, and checkpoints.
 
 from __future__ import annotations
 
+import os
 import pickle
 import random
 import time
@@ -34,6 +35,7 @@ from safelane.env import make_env
 from safelane.replay import make_beta_schedule, make_replay_buffer, update_priorities
 from safelane.transforms import REWARD_TERM_KEYS
 from safelane.transforms.episode import threshold_key
+from safelane.validation import config_differences
 
 
 class NonFiniteError(RuntimeError):
@@ -42,10 +44,6 @@ class NonFiniteError(RuntimeError):
 
 class ResumeError(RuntimeError):
     """The run directory's checkpoint cannot be resumed with this config."""
-
-
-#: Keys that may differ between a run and its resumption.
-RESUME_FREE_KEYS = ("resume", "progress_bar")
 
 
 def rng_states() -> dict:
@@ -60,21 +58,6 @@ def set_rng_states(states: dict) -> None:
     torch.set_rng_state(states["torch"])
     np.random.set_state(states["numpy"])
     random.setstate(states["python"])
-
-
-def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
-    """Dotted keys whose values differ between two resolved configs."""
-    out = []
-    for key in sorted(set(saved) | set(current)):
-        name = f"{prefix}{key}"
-        if name in RESUME_FREE_KEYS:
-            continue
-        a, b = saved.get(key), current.get(key)
-        if isinstance(a, dict) and isinstance(b, dict):
-            out += config_differences(a, b, prefix=f"{name}.")
-        elif a != b:
-            out.append(f"{name}: {a!r} -> {b!r}")
-    return out
 
 
 def seed_everything(seed: int) -> None:
@@ -123,7 +106,7 @@ def optimisation_step(
     if torch.isfinite(loss):
         loss.backward()
     grad_norm = torch.nn.utils.clip_grad_norm_(loss_module.parameters(), max_grad_norm)
-    if torch.isfinite(loss):
+    if torch.isfinite(loss) and torch.isfinite(grad_norm):  # never apply a non-finite step
         optimizer.step()
     return loss.detach(), grad_norm
 
@@ -147,6 +130,13 @@ def evaluate_greedy(
     return {name: float(np.mean(v)) for name, v in values.items()}
 
 
+def write_atomically(path: Path, text: str) -> None:
+    """Replace ``path``'s contents so that a kill leaves either the old or the new file."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 class EpisodeLog:
     """``episodes.csv``: one row per finished training episode (``episode``, ``frame``, metrics).
 
@@ -162,10 +152,11 @@ class EpisodeLog:
             path.write_text(",".join(self.columns) + "\n")
 
     def truncate(self, frame: int) -> None:
-        """Drop the rows written after ``frame`` (by a run killed after its last checkpoint)."""
-        header, *rows = self.path.read_text().splitlines()
+        """Drop the rows written after ``frame`` (by a run killed after its last checkpoint);
+        ``frame=0`` starts the table afresh, header included."""
+        rows = self.path.read_text().splitlines()[1:] if frame > 0 else []
         kept = [row for row in rows if int(row.split(",")[1]) <= frame]
-        self.path.write_text("\n".join([header, *kept]) + "\n")
+        write_atomically(self.path, "".join(f"{row}\n" for row in [",".join(self.columns), *kept]))
 
     def write(self, first_episode: int, frame: int, finished: dict[str, torch.Tensor]) -> None:
         names = self.columns[2:]
@@ -200,7 +191,7 @@ def truncate_scalar_logs(run_dir: Path, frame: int) -> None:
     for path in (run_dir / "logs" / "scalars").rglob("*.csv"):
         rows = path.read_text().splitlines()
         kept = [row for row in rows if int(row.split(",")[0]) <= frame]
-        path.write_text("".join(row + "\n" for row in kept))
+        write_atomically(path, "".join(row + "\n" for row in kept))
 
 
 def log(logger: Logger | None, metrics: dict[str, float], step: int) -> None:
@@ -354,6 +345,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                 )
                 if not torch.isfinite(loss):
                     raise NonFiniteError(f"non-finite loss ({loss.item()}) at frame {frames}")
+                if not torch.isfinite(grad_norm):
+                    raise NonFiniteError(f"non-finite gradient at frame {frames}")
                 target_updater.step()
                 update_priorities(replay_buffer, sample)
                 if beta_schedule is not None:

@@ -17,6 +17,16 @@ ENV_IDS = ("highway-v0", "highway-fast-v0")
 ACTION_SETS = ("lateral", "meta")
 REPLAY_KINDS = ("prioritized", "uniform")
 LOGGER_KINDS = ("csv", "tensorboard", "wandb", "none")
+FEATURE_SETTINGS = (
+    "perception_range",
+    "ttc_horizon",
+    "headway_horizon",
+    "density_radius",
+    "lane_width",
+    "vehicle_length",
+    "vehicle_width",
+    "max_steps_since_lane_change",
+)
 
 #: AdaptiveSafetyReward's magnitudes (signs are fixed by the reward) and its strictly positive scales.
 REWARD_NON_NEGATIVE = (
@@ -53,6 +63,25 @@ REWARD_OTHER = (
 
 class ConfigError(ValueError):
     """A config value is out of range or of the wrong kind."""
+
+
+#: Keys that may differ between a run and its resumption.
+RESUME_FREE_KEYS = ("resume", "progress_bar")
+
+
+def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two resolved configs."""
+    out = []
+    for key in sorted(set(saved) | set(current)):
+        name = f"{prefix}{key}"
+        if name in RESUME_FREE_KEYS:
+            continue
+        a, b = saved.get(key), current.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += config_differences(a, b, prefix=f"{name}.")
+        elif a != b:
+            out.append(f"{name}: {a!r} -> {b!r}")
+    return out
 
 
 def _get(cfg: Mapping[str, Any], dotted: str, prefix: str = "") -> Any:
@@ -114,7 +143,12 @@ def validate_env(cfg: Mapping[str, Any]) -> None:
         ">= 2 (the ego and one other)",
         integer=True,
     )
-    for key in ("perception_range", "ttc_horizon", "headway_horizon", "density_radius"):
+    features = _get(cfg, "env.features")
+    for key in features:
+        if key not in FEATURE_SETTINGS:
+            raise ConfigError(
+                f"env.features.{key} is not a SafetyFeatures setting: must be one of {list(FEATURE_SETTINGS)}"
+            )
         _number(cfg, f"env.features.{key}", lambda v: v > 0, "> 0")
 
 
@@ -216,7 +250,7 @@ def validate_train_config(cfg: Mapping[str, Any]) -> None:
         f"a multiple of budget.frames_per_batch ({per_batch}) in [0, budget.total_frames={total}]",
         integer=True,
     )
-    _number(cfg, "budget.updates_per_batch", lambda v: v >= 0, ">= 0", integer=True)
+    _number(cfg, "budget.updates_per_batch", lambda v: v >= 1, ">= 1", integer=True)
 
     _number(cfg, "eval.episodes", lambda v: v >= 1, ">= 1", integer=True)
     _number(cfg, "eval.interval_frames", lambda v: v >= 1, ">= 1", integer=True)
@@ -224,3 +258,49 @@ def validate_train_config(cfg: Mapping[str, Any]) -> None:
     _number(cfg, "checkpoint.interval_frames", lambda v: v >= 1, ">= 1", integer=True)
     _number(cfg, "checkpoint.keep", lambda v: v >= 1, ">= 1", integer=True)
     _choice(cfg, "logger.kind", LOGGER_KINDS)
+
+
+def check_train_jobs(configs: list, hydra_overrides: list[str], multirun: bool) -> None:
+    """Checks the jobs of one command line together, before Hydra writes anything:
+
+    - two jobs of a sweep must not share a run directory (``<experiment_name>/seed<seed>``);
+    - a job whose run directory already holds checkpoints must be resumable with its config
+      (else Hydra would overwrite that directory's ``.hydra/`` before the trainer refused).
+    """
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    given = dict(o.split("=", 1) for o in hydra_overrides if "=" in o)
+    if multirun and "hydra.sweep.subdir" not in given:
+        seen: dict[tuple, int] = {}
+        for i, cfg in enumerate(configs):
+            key = (cfg.experiment_name, cfg.seed)
+            if key in seen:
+                raise ConfigError(
+                    f"sweep jobs {seen[key]} and {i} would share the run directory "
+                    f"{key[0]}/seed{key[1]}: sweep experiment and seed, or give "
+                    "'hydra.sweep.subdir=${hydra.job.num}'"
+                )
+            seen[key] = i
+    for cfg in configs:
+        if multirun and "hydra.sweep.dir" in given and "hydra.sweep.subdir" not in given:
+            run_dir = Path(given["hydra.sweep.dir"]) / str(cfg.experiment_name) / f"seed{cfg.seed}"
+        elif not multirun and "hydra.run.dir" in given:
+            run_dir = Path(given["hydra.run.dir"])
+        else:
+            continue  # a fresh, timestamped directory
+        if not any((run_dir / "checkpoints").glob("checkpoint_*.pt")):
+            continue
+        if not cfg.resume:
+            raise ConfigError(
+                f"{run_dir} already holds checkpoints; pass resume=true to continue it or use a new run directory"
+            )
+        saved = run_dir / ".hydra" / "config.yaml"
+        if saved.is_file():
+            before = OmegaConf.to_container(OmegaConf.load(saved), resolve=True)
+            changed = config_differences(before, OmegaConf.to_container(cfg, resolve=True))
+            if changed:
+                raise ConfigError(
+                    f"cannot resume {run_dir}: the config differs ({'; '.join(changed[:3])})"
+                )

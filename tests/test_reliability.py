@@ -207,6 +207,8 @@ BAD_INPUTS = [
     ("agent.lrr=0.1", "agent.lrr"),
     ("env.lanes_count=0", "env.lanes_count"),
     ("replay.kind=lifo", "replay.kind"),
+    ("budget.updates_per_batch=0", "budget.updates_per_batch"),
+    ("+env.features.lane_width=0", "env.features.lane_width"),
 ]
 
 
@@ -233,3 +235,24 @@ def test_bad_input_in_a_sweep_fails_before_any_run(tmp_path):
     )
     assert out.returncode == 2 and "experiment/fancy" in out.stderr
     assert not sweep_dir.exists()
+
+
+def test_sweep_jobs_sharing_a_run_directory_are_refused(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    out = subprocess.run(
+        command("-m", "reward=adaptive,static", f"hydra.sweep.dir={sweep_dir}", *RUN),
+        capture_output=True,
+        text=True,
+        env=environment(),
+        timeout=60,
+    )
+    assert out.returncode == 2 and "share the run directory" in out.stderr
+    assert not sweep_dir.exists()
+
+
+def test_refused_resume_leaves_the_run_directory_untouched(uninterrupted):
+    saved = (uninterrupted / ".hydra" / "config.yaml").read_text()
+    for args in (["resume=false"], ["agent.lr=0.5"]):
+        out = train(uninterrupted, *args)
+        assert out.returncode == 2, out.stderr
+        assert (uninterrupted / ".hydra" / "config.yaml").read_text() == saved

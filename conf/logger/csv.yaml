@@ -1,1 +1,1 @@
-kind: csv   # <run dir>/logs/scalars/<metric>.csv, rows "frame,value"
+kind: csv   # <run dir>/logs/scalars/<group>/<metric>.csv, rows "frame,value"
