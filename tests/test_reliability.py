@@ -224,29 +224,23 @@ def test_bad_input_fails_fast_with_one_line(tmp_path, override, key):
     assert not run_dir.exists(), "no run directory is left behind"
 
 
-def test_bad_input_in_a_sweep_fails_before_any_run(tmp_path):
+@pytest.mark.parametrize(
+    "sweep, message",
+    [
+        (["experiment=full,fancy", "seed=0", *RUN[1:]], "experiment/fancy"),
+        (["reward=adaptive,static", *RUN], "share the run directory"),
+    ],
+)
+def test_bad_sweep_fails_before_any_run(tmp_path, sweep, message):
     sweep_dir = tmp_path / "sweep"
     out = subprocess.run(
-        command("-m", "experiment=full,fancy", "seed=0", f"hydra.sweep.dir={sweep_dir}", *RUN[1:]),
+        command("-m", *sweep, f"hydra.sweep.dir={sweep_dir}"),
         capture_output=True,
         text=True,
         env=environment(),
         timeout=60,
     )
-    assert out.returncode == 2 and "experiment/fancy" in out.stderr
-    assert not sweep_dir.exists()
-
-
-def test_sweep_jobs_sharing_a_run_directory_are_refused(tmp_path):
-    sweep_dir = tmp_path / "sweep"
-    out = subprocess.run(
-        command("-m", "reward=adaptive,static", f"hydra.sweep.dir={sweep_dir}", *RUN),
-        capture_output=True,
-        text=True,
-        env=environment(),
-        timeout=60,
-    )
-    assert out.returncode == 2 and "share the run directory" in out.stderr
+    assert out.returncode == 2 and message in out.stderr
     assert not sweep_dir.exists()
 
 
