@@ -29,7 +29,7 @@ def main(cfg: DictConfig) -> None:
 
     config = OmegaConf.to_container(cfg, resolve=True)
     try:
-        validate_config(config)  # before torch is imported: fast
+        validate_config(config)  # before any env is built: fast
         import torch
 
         from safelane.checkpoint import CheckpointError
@@ -48,6 +48,18 @@ def main(cfg: DictConfig) -> None:
     print(f"reports written to {config['output_dir']}")
 
 
+def env_settings() -> list[str]:
+    """``eval.env_overrides`` may set any key of the training env config group."""
+    from hydra import compose
+
+    return list(compose("config").env)
+
+
 if __name__ == "__main__":
-    preflight(sys.argv[1:], "evaluate", validate_composed)
+    preflight(
+        sys.argv[1:],
+        "evaluate",
+        validate_composed,
+        open_groups={"eval.env_overrides": env_settings},
+    )
     main()

@@ -16,7 +16,8 @@ from safelane.cli import fail, preflight, remove_fresh_run_dir
 @hydra.main(config_path="conf", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> float:
     from safelane.checkpoint import CheckpointError
-    from safelane.trainer import NonFiniteError, ResumeError, train
+    from safelane.resume import ResumeError
+    from safelane.trainer import NonFiniteError, train
     from safelane.validation import ConfigError, validate_train_config
 
     run_dir = Path(HydraConfig.get().runtime.output_dir)
@@ -35,7 +36,7 @@ def main(cfg: DictConfig) -> float:
 
 
 if __name__ == "__main__":
-    from safelane.validation import check_train_jobs, validate_train_config
+    from safelane.validation import OPEN_GROUPS, check_train_jobs, validate_train_config
 
-    preflight(sys.argv[1:], "config", validate_train_config, check_train_jobs)
+    preflight(sys.argv[1:], "config", validate_train_config, check_train_jobs, OPEN_GROUPS)
     main()

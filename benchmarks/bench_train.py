@@ -45,7 +45,7 @@ def gym_steps_per_second(cfg, steps: int, seed: int) -> float:
 
 
 def torchrl_steps_per_second(cfg, steps: int, seed: int) -> float:
-    env = make_env(cfg.env, cfg.reward, seed=seed, metrics_cfg=cfg.metrics)
+    env = make_env(cfg.env, cfg.reward, cfg.metrics, seed=seed)
     start = time.perf_counter()
     env.rollout(steps, break_when_any_done=False)  # random actions, resets inside
     return steps / (time.perf_counter() - start)
@@ -66,8 +66,8 @@ def main() -> None:
     args = parser.parse_args()
     overrides = [
         f"budget.total_frames={args.frames}",
-        f"eval.interval_frames={10 * args.frames}",
-        "eval.episodes=1",
+        f"greedy_eval.interval_frames={10 * args.frames}",
+        "greedy_eval.episodes=1",
         f"checkpoint.interval_frames={10 * args.frames}",
         "logger=none",
         "progress_bar=false",

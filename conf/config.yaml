@@ -8,6 +8,8 @@ defaults:
   - agent: dqn
   - logger: csv
   - budget: default
+  - metrics: default
+  - shield: none
   - _self_
   - experiment: null
 
@@ -16,7 +18,7 @@ seed: 0
 progress_bar: true
 resume: true          # rerun in the same run directory (hydra.run.dir=...) to continue from its last checkpoint
 
-eval:                   # greedy evaluation episodes during and after training
+greedy_eval:            # greedy episodes during and after training (evaluate.py is the real test)
   interval_frames: 1000
   episodes: 5
   seed_offset: 100000   # eval env seed = seed + offset: never a training seed
@@ -24,10 +26,6 @@ eval:                   # greedy evaluation episodes during and after training
 checkpoint:
   interval_frames: 1000
   keep: 3               # the last K checkpoints are kept
-
-metrics:                # reward-independent safety counts (thresholds in seconds)
-  ttc_thresholds: [1.5, 3.0]
-  headway_thresholds: [1.0]
 
 hydra:
   run:

@@ -3,6 +3,7 @@
 # python evaluate.py sweep_dir=multirun/<time> eval=smoke  # a tiny grid (tests)
 defaults:
   - eval: default
+  - metrics: default      # the same safety-count thresholds for every agent (conf/metrics/)
   - _self_
 
 checkpoint: null          # one checkpoint_<frames>.pt ...

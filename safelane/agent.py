@@ -1,43 +1,81 @@
-"""The Double-DQN agent, built from TorchRL's components by small ``make_*`` functions."""
+"""The Double-DQN agent, built from TorchRL's components by small ``make_*`` functions.
+
+The Q-network is the one module that varies (``conf/agent/network/``: its ``_target_`` class is
+built by Hydra); the actor, exploration, loss, target updates and optimizer are TorchRL's.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import torch
+from hydra.errors import InstantiationException
+from hydra.utils import instantiate
 from tensordict.nn import TensorDictSequential
 from torchrl.data import TensorSpec
-from torchrl.modules import MLP, EGreedyModule, QValueActor
+from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, TargetNetUpdater
 
-TARGET_UPDATES = ("soft", "hard")
+from safelane.transforms.keys import OBSERVATION
+
+#: ``agent.target_update``: Polyak averaging every update, or a copy every ``hard_update_interval``.
+TARGET_UPDATERS: dict[str, Callable[[Mapping[str, Any], DQNLoss], TargetNetUpdater]] = {
+    "soft": lambda cfg, loss: SoftUpdate(loss, tau=float(cfg["tau"])),
+    "hard": lambda cfg, loss: HardUpdate(
+        loss, value_network_update_interval=int(cfg["hard_update_interval"])
+    ),
+}
+LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")  # DQNLoss's loss_function
 
 
-def make_q_network(observation_size: int, num_actions: int, hidden_sizes) -> MLP:
-    """The paper's MLP: hidden layers with ReLU (two of 256 by default), one Q-value per action."""
-    return MLP(
-        in_features=observation_size,
-        out_features=num_actions,
-        num_cells=[int(h) for h in hidden_sizes],
-        activation_class=torch.nn.ReLU,
+def make_q_network(
+    network_cfg: Mapping[str, Any], observation_shape: Sequence[int], num_actions: int
+) -> torch.nn.Module:
+    """The ``agent.network`` config's class (``_target_``), for this observation and action count.
+
+    A ``ValueError`` of the network's own argument checks is raised as is (not wrapped by Hydra).
+    """
+    try:
+        return instantiate(
+            network_cfg,
+            observation_shape=tuple(observation_shape),
+            num_actions=int(num_actions),
+            _convert_="all",
+        )
+    except InstantiationException as error:
+        if isinstance(error.__cause__, ValueError):
+            raise error.__cause__ from None
+        raise
+
+
+def make_actor(
+    agent_cfg: Mapping[str, Any],
+    observation_shape: Sequence[int],
+    action_spec: TensorSpec,
+    action_mask_key: str | None = None,
+) -> QValueActor:
+    """Greedy Q-value actor: writes ``action_value``, ``chosen_action_value`` and ``action``
+    (the best action the mask allows, when a shield writes ``action_mask_key``)."""
+    network = make_q_network(agent_cfg["network"], observation_shape, action_spec.shape[-1])
+    return QValueActor(
+        network, in_keys=[OBSERVATION], spec=action_spec, action_mask_key=action_mask_key
     )
 
 
-def make_actor(agent_cfg: Mapping[str, Any], observation_size: int, action_spec: TensorSpec):
-    """Greedy Q-value actor: writes ``action_value``, ``chosen_action_value`` and ``action``."""
-    num_actions = action_spec.shape[-1]
-    network = make_q_network(observation_size, num_actions, agent_cfg["hidden_sizes"])
-    return QValueActor(network, in_keys=["observation"], spec=action_spec)
-
-
-def make_exploration(agent_cfg: Mapping[str, Any], actor, action_spec: TensorSpec):
+def make_exploration(
+    agent_cfg: Mapping[str, Any],
+    actor,
+    action_spec: TensorSpec,
+    action_mask_key: str | None = None,
+):
     """Epsilon-greedy on top of the actor, epsilon decaying linearly per collected frame."""
     egreedy = EGreedyModule(
         action_spec,
         eps_init=float(agent_cfg["eps_start"]),
         eps_end=float(agent_cfg["eps_end"]),
         annealing_num_steps=int(agent_cfg["eps_decay_frames"]),
+        action_mask_key=action_mask_key,
     )
     return TensorDictSequential(actor, egreedy), egreedy
 
@@ -56,15 +94,8 @@ def make_loss(agent_cfg: Mapping[str, Any], actor, action_spec: TensorSpec) -> D
 
 
 def make_target_updater(agent_cfg: Mapping[str, Any], loss: DQNLoss) -> TargetNetUpdater:
-    """``SoftUpdate(tau)`` (Polyak averaging every step) or ``HardUpdate(interval)``."""
-    kind = agent_cfg["target_update"]
-    if kind == "soft":
-        return SoftUpdate(loss, tau=float(agent_cfg["tau"]))
-    if kind == "hard":
-        return HardUpdate(
-            loss, value_network_update_interval=int(agent_cfg["hard_update_interval"])
-        )
-    raise ValueError(f"agent.target_update must be one of {list(TARGET_UPDATES)}, got {kind!r}")
+    """``SoftUpdate(tau)`` or ``HardUpdate(interval)``, as ``agent.target_update`` says."""
+    return TARGET_UPDATERS[agent_cfg["target_update"]](agent_cfg, loss)
 
 
 def make_optimizer(agent_cfg: Mapping[str, Any], loss: DQNLoss) -> torch.optim.Optimizer:

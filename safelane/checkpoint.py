@@ -1,27 +1,65 @@
-"""Checkpoints written atomically, keeping the last K.
+"""Checkpoints: a safe agent file, and resume state that only the run itself reads.
 
-A checkpoint at ``F`` frames is ``checkpoint_<F>.pt`` (agent, optimizer, schedules, counters, RNG
-states, the simulator and collector state, the config) plus, for resuming, ``replay_<F>/`` (the
-replay buffer's ``dumps``: contents and priorities). Each is written under a temporary name and
-renamed; the ``.pt`` comes last, so a checkpoint exists only once it is complete, and a kill at any
-moment leaves the previous one intact.
+A checkpoint at ``F`` frames is three entries of the run's ``checkpoints/`` folder:
+
+- ``checkpoint_<F>.pt``, **the agent**: the config that builds it, its observation shape and action
+  count, the Q-network and target-network weights, a format version. Tensors and plain Python
+  values only, loaded with ``torch.load(weights_only=True)``: sharing it or evaluating someone
+  else's runs no code. :func:`load_agent` checks every entry before anything uses it.
+- ``resume_<F>.pt``, **the resume state** that needs pickle (the simulator mid-episode, the
+  collector's current step, RNG and optimizer states, schedules, counters): read only by
+  :mod:`safelane.resume`, only from the run's own directory.
+- ``replay_<F>/``: the replay buffer and its priorities (TorchRL's ``dumps``).
+
+Each is written under a temporary name and renamed, the agent file last, so a checkpoint exists only
+once it is complete, and a kill at any moment leaves the previous one intact.
 """
 
 from __future__ import annotations
 
 import os
+import pickle
 import re
 import shutil
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
+FORMAT = "safelane-agent"
+FORMAT_VERSION = 2  # 1: SafeLane 0.1's single pickled checkpoint file
 _NAME = re.compile(r"^checkpoint_(\d+)\.pt$")
+CONVERT_HINT = "python -m safelane.convert_checkpoint"
 
 
 class CheckpointError(RuntimeError):
-    """A checkpoint is missing, truncated or corrupt."""
+    """A checkpoint is missing, truncated, corrupt, unsafe or of another format."""
+
+
+@dataclass
+class AgentFile:
+    """The contents of a checkpoint's agent file, checked."""
+
+    path: Path
+    config: dict
+    observation_shape: tuple[int, ...]
+    num_actions: int
+    actor: dict[str, torch.Tensor]
+    loss_module: dict[str, torch.Tensor]
+    frames: int
+
+
+def write_atomically(path: Path, save) -> None:
+    """``save(file)`` into ``path.tmp``, synced, then renamed over ``path``."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        save(f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
 
 
 class CheckpointManager:
@@ -39,6 +77,9 @@ class CheckpointManager:
     def path(self, frames: int) -> Path:
         return self.directory / f"checkpoint_{frames}.pt"
 
+    def resume_path(self, frames: int) -> Path:
+        return self.directory / f"resume_{frames}.pt"
+
     def replay_path(self, frames: int) -> Path:
         return self.directory / f"replay_{frames}"
 
@@ -46,7 +87,9 @@ class CheckpointManager:
         frames = self.frames()
         return self.path(frames[-1]) if frames else None
 
-    def save(self, state: dict[str, Any], frames: int, replay_buffer=None) -> Path:
+    def save(
+        self, agent: dict[str, Any], resume_state: dict[str, Any], frames: int, replay_buffer=None
+    ) -> Path:
         self.directory.mkdir(parents=True, exist_ok=True)
         if replay_buffer is not None:
             replay = self.replay_path(frames)
@@ -55,20 +98,17 @@ class CheckpointManager:
                 shutil.rmtree(stale, ignore_errors=True)
             replay_buffer.dumps(tmp_replay)
             os.replace(tmp_replay, replay)
+        write_atomically(self.resume_path(frames), lambda f: torch.save(resume_state, f))
+        agent = dict(agent, format=FORMAT, format_version=FORMAT_VERSION, frames=int(frames))
         path = self.path(frames)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        write_atomically(path, lambda f: torch.save(agent, f))
         self._prune()
         return path
 
     def _prune(self) -> None:
         kept = set(self.frames()[-self.keep :])
         for entry in self.directory.iterdir():
-            match = re.match(r"^(?:checkpoint|replay)_(\d+)", entry.name)
+            match = re.match(r"^(?:checkpoint|resume|replay)_(\d+)", entry.name)
             if match and int(match.group(1)) not in kept:
                 if entry.is_dir():
                     shutil.rmtree(entry, ignore_errors=True)
@@ -76,18 +116,93 @@ class CheckpointManager:
                     entry.unlink(missing_ok=True)
 
 
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Loads a checkpoint, with a one-line error for a missing, truncated or corrupt file."""
+# -- loading the agent: no code runs, every entry checked -------------------------------------------
+def _check(condition: bool, path: Path, problem: str) -> None:
+    if not condition:
+        raise CheckpointError(f"checkpoint {path}: {problem}")
+
+
+def _is_state_dict(value) -> bool:
+    return isinstance(value, Mapping) and all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in value.items()
+    )
+
+
+def _positive_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+
+
+def load_agent(path: str | Path) -> AgentFile:
+    """Loads and checks a checkpoint's agent file with ``torch.load(weights_only=True)``; a missing,
+    truncated, corrupt, unsafe (pickled code), old-format or damaged file is a one-line
+    :class:`CheckpointError`."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        if not zipfile.is_zipfile(path):  # torch.save's format is a zip archive
+            raise ValueError("not a zip archive")
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:  # a complete file that asks to unpickle code
+        raise CheckpointError(
+            f"checkpoint {path} is not a safe SafeLane agent file: loading it would run pickled "
+            f"code, so it was not loaded (a SafeLane 0.1 checkpoint? if you trust it, convert it "
+            f"with '{CONVERT_HINT} {path}')"
+        ) from None
     except Exception as error:  # torch raises several types for damaged files
         raise CheckpointError(
             f"checkpoint {path} is corrupt or truncated ({type(error).__name__})"
         ) from None
-    required = {"config", "actor", "observation_size", "num_actions"}
-    if not isinstance(state, dict) or not required <= state.keys():
-        raise CheckpointError(f"checkpoint {path} is not a SafeLane checkpoint")
-    return state
+    _check(isinstance(state, Mapping), path, "is not a SafeLane agent file")
+    _check(state.get("format") == FORMAT, path, "is not a SafeLane agent file (no format tag)")
+    version = state.get("format_version")
+    _check(_positive_int(version), path, f"format_version={version!r} is not a version number")
+    if version > FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {path} has format version {version}, newer than this SafeLane's "
+            f"({FORMAT_VERSION}): upgrade SafeLane to load it"
+        )
+    if version < FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {path} has the old format version {version}: convert it with "
+            f"'{CONVERT_HINT} {path}'"
+        )
+    for entry in ("config", "observation_shape", "num_actions", "actor", "loss_module", "frames"):
+        _check(entry in state, path, f"the entry {entry!r} is missing")
+    config = state["config"]
+    _check(isinstance(config, Mapping), path, "'config' is not a mapping")
+    seed = config.get("seed")
+    _check(
+        isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0,
+        path,
+        f"config.seed={seed!r} is missing or not an integer >= 0",
+    )
+    for group in ("env", "reward", "agent", "metrics"):
+        _check(isinstance(config.get(group), Mapping), path, f"config.{group} is missing")
+    _check(
+        isinstance(config["agent"].get("network"), Mapping)
+        and isinstance(config["agent"]["network"].get("_target_"), str),
+        path,
+        "config.agent.network is missing",
+    )
+    shape = state["observation_shape"]
+    _check(
+        isinstance(shape, (list, tuple)) and len(shape) == 2 and all(map(_positive_int, shape)),
+        path,
+        f"observation_shape={shape!r} is not two positive integers",
+    )
+    _check(_positive_int(state["num_actions"]), path, "num_actions is not a positive integer")
+    _check(_is_state_dict(state["actor"]), path, "'actor' is not a state dict of tensors")
+    _check(
+        _is_state_dict(state["loss_module"]), path, "'loss_module' is not a state dict of tensors"
+    )
+    _check(isinstance(state["frames"], int), path, "'frames' is not an integer")
+    return AgentFile(
+        path=path,
+        config=dict(config),
+        observation_shape=tuple(shape),
+        num_actions=int(state["num_actions"]),
+        actor=dict(state["actor"]),
+        loss_module=dict(state["loss_module"]),
+        frames=int(state["frames"]),
+    )

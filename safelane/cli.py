@@ -3,15 +3,15 @@ line composes before Hydra starts a job, and turn known errors into one line and
 
 from __future__ import annotations
 
-import itertools
 import shutil
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
+from omegaconf import DictConfig, OmegaConf, open_dict
 
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 #: Hydra flags after which no job runs (help, config printing, completion): nothing to check.
 _INFO_FLAGS = {
     "--help",
@@ -34,7 +34,6 @@ _VALUE_FLAGS = {
     "-p",
     "--package",
 }
-_MAX_SWEEP = 500
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -43,32 +42,80 @@ def fail(message: str, code: int = 2) -> None:
     sys.exit(code)
 
 
-def expand_overrides(overrides: Sequence[str]) -> list[list[str]]:
-    """Every override list a (multi)run would compose, sweeps expanded as Hydra's basic sweeper does."""
+def expand_sweep(overrides: Sequence[str]) -> list[list[str]]:
+    """Every override list a multirun would launch: Hydra's basic sweeper's own expansion
+    (``a=1,2``, ``range()``, ``choice()``, ``glob()`` over config groups)."""
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra._internal.utils import create_config_search_path
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    parsed = OverridesParser.create().parse_overrides(list(overrides))
-    choices = []
-    for override in parsed:
-        if override.is_sweep_override():
-            key = override.get_key_element()
-            choices.append([f"{key}={value}" for value in override.sweep_string_iterator()])
-        else:
-            choices.append([override.input_line])
-    combos = list(itertools.islice(itertools.product(*choices), _MAX_SWEEP))
-    return [list(c) for c in combos]
+    loader = ConfigLoaderImpl(config_search_path=create_config_search_path(str(CONF_DIR)))
+    parsed = OverridesParser.create(config_loader=loader).parse_overrides(list(overrides))
+    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+
+
+def _is_group(key: str) -> bool:
+    return "/" in key or (CONF_DIR / key).is_dir()
+
+
+def _flat_keys(cfg, prefix: str = "") -> set[str]:
+    out = set()
+    for key, value in cfg.items():
+        name = f"{prefix}{key}"
+        out |= _flat_keys(value, f"{name}.") if isinstance(value, Mapping) else {name}
+    return out
+
+
+def check_added_keys(
+    config_name: str, overrides: Sequence[str], cfg, open_groups: Mapping[str, Callable]
+) -> None:
+    """``+key=value`` may add only keys that the key's group takes: the keys it has without the
+    addition, or, for a group of constructor arguments (``open_groups``), those arguments."""
+    added = [
+        o for o in overrides if o.startswith("+") and not _is_group(o.lstrip("+").split("=")[0])
+    ]
+    if not added:
+        return
+    base = compose(config_name, overrides=[o for o in overrides if o not in added])
+    base_cfg = OmegaConf.to_container(base, resolve=False)
+    job_cfg = OmegaConf.to_container(cfg, resolve=False)
+    for key in sorted(_flat_keys(job_cfg) - _flat_keys(base_cfg)):
+        group, _, leaf = key.rpartition(".")
+        if group in open_groups and leaf in open_groups[group]():
+            continue
+        node = OmegaConf.select(base, group) if group else base
+        known = set(node.keys()) if isinstance(node, DictConfig) else set()
+        known = sorted(known | set(open_groups[group]() if group in open_groups else ()))
+        where = group or "the top level"
+        raise ValueError(f"{key} is not a known key: {where} takes {known}")
+
+
+def _run_dir(cfg: DictConfig, job_num: int, multirun: bool) -> Path | None:
+    """The job's run directory as Hydra will name it (None: unknown, e.g. a pattern only a
+    launcher can fill)."""
+    with open_dict(cfg):
+        cfg.hydra.job.num = job_num
+        cfg.hydra.job.id = str(job_num)
+    try:
+        if multirun:
+            return Path(str(cfg.hydra.sweep.dir)) / str(cfg.hydra.sweep.subdir)
+        return Path(str(cfg.hydra.run.dir))
+    except Exception:  # interpolations that only Hydra's launch fills
+        return None
 
 
 def preflight(
     argv: Sequence[str],
     config_name: str,
     validate: Callable,
-    check_jobs: Callable[[list, list[str], bool], None] | None = None,
+    check_jobs: Callable[[list], None] | None = None,
+    open_groups: Mapping[str, Callable] | None = None,
 ) -> None:
     """Compose and validate every job of the command line; exit with one line on the first error.
 
     Runs before Hydra creates any run directory, so bad input leaves nothing behind.
-    ``check_jobs(configs, hydra_overrides, multirun)`` may check the jobs together (e.g. their run dirs).
+    ``check_jobs([(config, run_dir), ...])`` may check the jobs together (e.g. their run dirs).
     """
     if any(arg.split("=")[0] in _INFO_FLAGS for arg in argv):
         return
@@ -77,20 +124,25 @@ def preflight(
         if arg in _VALUE_FLAGS and i + 1 < len(argv):
             args[i + 1] = "-"
     overrides = [a for a in args if not a.startswith("-")]
-    hydra_overrides = [a for a in overrides if a.startswith(("hydra.", "hydra/"))]
+    hydra_overrides = [a for a in overrides if a.lstrip("+").startswith(("hydra.", "hydra/"))]
     overrides = [a for a in overrides if a not in hydra_overrides]
     multirun = any(a in ("-m", "--multirun") for a in argv)
     try:
-        combos = expand_overrides(overrides) if multirun else [overrides]
-    except Exception:  # glob(), interval() and other sweeps only Hydra's sweepers can list
-        return
-    try:
-        with initialize_config_dir(CONF_DIR, version_base="1.3"):
-            configs = [compose(config_name, overrides=combo) for combo in combos]
-            for cfg in configs:
+        combos = expand_sweep(overrides) if multirun else [overrides]
+        with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+            jobs = []
+            for num, combo in enumerate(combos):
+                cfg = compose(
+                    config_name, overrides=[*combo, *hydra_overrides], return_hydra_config=True
+                )
+                run_dir = _run_dir(cfg, num, multirun)
+                with open_dict(cfg):
+                    del cfg["hydra"]
+                check_added_keys(config_name, combo, cfg, open_groups or {})
                 validate(cfg)
+                jobs.append((cfg, run_dir))
         if check_jobs is not None:
-            check_jobs(configs, hydra_overrides, multirun)
+            check_jobs(jobs)
     except Exception as error:  # Hydra's and ours: all are a bad command line here
         fail(str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__)
 

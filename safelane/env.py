@@ -9,6 +9,7 @@ from typing import Any
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless pygame, before highway-env imports it
 
 import highway_env  # noqa: E402, F401  (registers highway-v0 and highway-fast-v0)
+from hydra.utils import instantiate  # noqa: E402
 from torchrl.envs import Compose, EnvBase, GymEnv, GymWrapper, TransformedEnv  # noqa: E402
 
 from safelane.sim import make_highway  # noqa: E402
@@ -20,24 +21,43 @@ from safelane.transforms import (  # noqa: E402
     NormalizeKinematics,
     SafetyFeatures,
 )
-from safelane.validation import ACTION_SETS, ENV_IDS  # noqa: E402
+from safelane.transforms.keys import OBSERVATION  # noqa: E402
+
+ENV_IDS = ("highway-v0", "highway-fast-v0")
+#: ``env.actions`` -> highway-env's action config. ``lateral``: the paper's 3 actions (0 = change to
+#: the left lane, 1 = keep lane, 2 = change to the right lane; the speed is held by highway-env's
+#: controller). ``meta``: highway-env's 5 meta-actions (the lateral ones, then faster, slower).
+ACTION_SETS = {
+    "lateral": {"type": "DiscreteMetaAction", "longitudinal": False, "lateral": True},
+    "meta": {"type": "DiscreteMetaAction"},
+}
+
+
+def num_actions(actions: str) -> int:
+    """How many discrete actions an ``env.actions`` set has (highway-env's own tables)."""
+    from highway_env.envs.common.action import DiscreteMetaAction
+
+    table = (
+        DiscreteMetaAction.ACTIONS_LAT if actions == "lateral" else DiscreteMetaAction.ACTIONS_ALL
+    )
+    return len(table)
+
+
+#: ``env.features`` keys are SafetyFeatures' arguments, except these, which the env sets.
+FEATURES_SET_BY_ENV = ("lanes_count", "in_key", "features")
+
+
+def step_duration(env_cfg: Mapping[str, Any]) -> float:
+    """Seconds between two decisions of the agent."""
+    return 1.0 / float(env_cfg["policy_frequency"])
 
 
 def highway_config(env_cfg: Mapping[str, Any]) -> dict:
     """The highway-env config dict for an ``env`` config group entry."""
-    if env_cfg["id"] not in ENV_IDS:
-        raise ValueError(f"env.id must be one of {list(ENV_IDS)}, got {env_cfg['id']!r}")
-    if env_cfg["actions"] not in ACTION_SETS:
-        raise ValueError(
-            f"env.actions must be one of {list(ACTION_SETS)}, got {env_cfg['actions']!r}"
-        )
     observation = dict(KINEMATICS_OBSERVATION, vehicles_count=int(env_cfg["observation_vehicles"]))
-    action = {"type": "DiscreteMetaAction"}
-    if env_cfg["actions"] == "lateral":
-        action.update(longitudinal=False, lateral=True)
     return {
         "observation": observation,
-        "action": action,
+        "action": dict(ACTION_SETS[env_cfg["actions"]]),
         "lanes_count": int(env_cfg["lanes_count"]),
         "vehicles_count": int(env_cfg["vehicles_count"]),
         "vehicles_density": float(env_cfg["vehicles_density"]),
@@ -69,40 +89,56 @@ def make_reward(reward_cfg: Mapping[str, Any]) -> AdaptiveSafetyReward:
     return AdaptiveSafetyReward(**kwargs)
 
 
-DEFAULT_METRICS = {"ttc_thresholds": (1.5, 3.0), "headway_thresholds": (1.0,)}
-
-
 def make_transforms(
     env_cfg: Mapping[str, Any],
     reward_cfg: Mapping[str, Any],
-    metrics_cfg: Mapping[str, Any] | None = None,
+    metrics_cfg: Mapping[str, Any],
+    shield_cfg: Mapping[str, Any] | None = None,
 ) -> Compose:
-    """Safety features, the reward, episode statistics (all in physical units), then the
-    network's observation."""
+    """Safety features, the reward, episode statistics (all in physical units), the action shield
+    if one is configured (``conf/shield/``), then the network's observation."""
     lanes = int(env_cfg["lanes_count"])
-    metrics = dict(DEFAULT_METRICS, **(metrics_cfg or {}))
-    return Compose(
-        SafetyFeatures(lanes_count=lanes, **dict(env_cfg["features"])),
+    features = SafetyFeatures(lanes_count=lanes, **dict(env_cfg["features"]))
+    transforms = [
+        features,
         make_reward(reward_cfg),
         EpisodeStatistics(
-            ttc_thresholds=metrics["ttc_thresholds"],
-            headway_thresholds=metrics["headway_thresholds"],
-            step_duration=1.0 / float(env_cfg["policy_frequency"]),
+            ttc_thresholds=list(metrics_cfg["ttc_thresholds"]),
+            headway_thresholds=list(metrics_cfg["headway_thresholds"]),
+            step_duration=step_duration(env_cfg),
         ),
-        NormalizeKinematics(lanes_count=lanes),
-    )
+    ]
+    if shield_cfg and shield_cfg.get("_target_"):
+        transforms.append(instantiate(shield_cfg, lanes_count=lanes))
+    transforms.append(NormalizeKinematics(lanes_count=lanes))
+    return Compose(*transforms)
+
+
+def action_mask_key(env: TransformedEnv) -> str | None:
+    """The key of the action mask the env's shield writes, or None without a shield."""
+    for transform in env.transform:
+        key = getattr(transform, "action_mask_key", None)
+        if key is not None:
+            return key
+    return None
+
+
+def observation_shape(env: EnvBase) -> tuple[int, ...]:
+    """The network's observation shape: ``(vehicles, features)``."""
+    return tuple(env.observation_spec[OBSERVATION].shape[-2:])
 
 
 def make_env(
     env_cfg: Mapping[str, Any],
     reward_cfg: Mapping[str, Any],
+    metrics_cfg: Mapping[str, Any],
     seed: int | None = None,
     device: str = "cpu",
-    metrics_cfg: Mapping[str, Any] | None = None,
+    shield_cfg: Mapping[str, Any] | None = None,
 ) -> TransformedEnv:
     """SafeLane's env: ``TransformedEnv(GymEnv(highway-env), features + reward + statistics +
-    normalisation)``."""
-    transforms = make_transforms(env_cfg, reward_cfg, metrics_cfg)
+    [shield +] observation)``."""
+    transforms = make_transforms(env_cfg, reward_cfg, metrics_cfg, shield_cfg)
     env = TransformedEnv(make_base_env(env_cfg, device), transforms)
     if seed is not None:
         env.set_seed(int(seed))

@@ -13,27 +13,32 @@ from torchrl.data import (
 )
 from torchrl.data.replay_buffers.scheduler import LinearScheduler
 
-from safelane.validation import REPLAY_KINDS
-
 #: Where the replay priority |TD error| is written before the buffer's priorities are updated.
 PRIORITY_KEY = "td_error_abs"
 
 
+def make_prioritized_buffer(replay_cfg: Mapping[str, Any], storage, batch_size: int):
+    return TensorDictPrioritizedReplayBuffer(
+        alpha=float(replay_cfg["alpha"]),
+        beta=float(replay_cfg["beta_start"]),
+        eps=float(replay_cfg["priority_eps"]),
+        storage=storage,
+        batch_size=batch_size,
+        priority_key=PRIORITY_KEY,
+    )
+
+
+def make_uniform_buffer(replay_cfg: Mapping[str, Any], storage, batch_size: int):
+    return TensorDictReplayBuffer(storage=storage, batch_size=batch_size)
+
+
+#: ``replay.kind``: prioritized experience replay (PER) or uniform sampling.
+REPLAY_BUFFERS = {"prioritized": make_prioritized_buffer, "uniform": make_uniform_buffer}
+
+
 def make_replay_buffer(replay_cfg: Mapping[str, Any], batch_size: int) -> TensorDictReplayBuffer:
     storage = LazyTensorStorage(int(replay_cfg["capacity"]))
-    kind = replay_cfg["kind"]
-    if kind == "prioritized":
-        return TensorDictPrioritizedReplayBuffer(
-            alpha=float(replay_cfg["alpha"]),
-            beta=float(replay_cfg["beta_start"]),
-            eps=float(replay_cfg["priority_eps"]),
-            storage=storage,
-            batch_size=batch_size,
-            priority_key=PRIORITY_KEY,
-        )
-    if kind == "uniform":
-        return TensorDictReplayBuffer(storage=storage, batch_size=batch_size)
-    raise ValueError(f"replay.kind must be one of {list(REPLAY_KINDS)}, got {kind!r}")
+    return REPLAY_BUFFERS[replay_cfg["kind"]](replay_cfg, storage, batch_size)
 
 
 def make_beta_schedule(

@@ -11,12 +11,12 @@ from safelane.replay import PRIORITY_KEY, make_replay_buffer, update_priorities
 from safelane.trainer import optimisation_step
 
 SPEC = OneHot(3)
-OBS = 4
+OBS = (1, 4)  # observation rows x features
 
 
 def agent_cfg(**overrides):
     cfg = dict(
-        hidden_sizes=[8, 8],
+        network={"_target_": "safelane.networks.MLPQNetwork", "hidden_sizes": [8, 8]},
         gamma=0.9,
         lr=1e-3,
         batch_size=16,
@@ -30,6 +30,8 @@ def agent_cfg(**overrides):
         eps_end=0.05,
         eps_decay_frames=100,
     )
+    if "hidden_sizes" in overrides:
+        cfg["network"]["hidden_sizes"] = overrides.pop("hidden_sizes")
     cfg.update(overrides)
     return OmegaConf.create(cfg)
 
@@ -39,10 +41,10 @@ def transitions(n, reward=None, seed=0):
     action = torch.nn.functional.one_hot(torch.randint(3, (n,), generator=g), 3)
     return TensorDict(
         {
-            "observation": torch.randn(n, OBS, generator=g),
+            "observation": torch.randn(n, *OBS, generator=g),
             "action": action,
             "next": {
-                "observation": torch.randn(n, OBS, generator=g),
+                "observation": torch.randn(n, *OBS, generator=g),
                 "reward": torch.zeros(n, 1) if reward is None else reward,
                 "done": torch.zeros(n, 1, dtype=torch.bool),
                 "terminated": torch.zeros(n, 1, dtype=torch.bool),
@@ -72,7 +74,7 @@ def test_epsilon_decays_linearly_to_its_floor():
 
 def test_double_dqn_target_uses_online_argmax_and_target_value():
     cfg = agent_cfg(hidden_sizes=[])  # a single linear layer: Q(s) = W s + b
-    actor = make_actor(cfg, 1, SPEC)
+    actor = make_actor(cfg, (1, 1), SPEC)
     loss = make_loss(cfg, actor, SPEC)
     weight, bias = list(actor.parameters())
     with torch.no_grad():
@@ -85,10 +87,10 @@ def test_double_dqn_target_uses_online_argmax_and_target_value():
         weight.copy_(torch.tensor([[1.0], [2.0], [5.0]]))
     sample = TensorDict(
         {
-            "observation": torch.tensor([[2.0]]),
+            "observation": torch.tensor([[[2.0]]]),
             "action": torch.tensor([[0, 1, 0]]),
             "next": {
-                "observation": torch.tensor([[1.0]]),
+                "observation": torch.tensor([[[1.0]]]),
                 "reward": torch.tensor([[0.5]]),
                 "done": torch.tensor([[False]]),
                 "terminated": torch.tensor([[False]]),
@@ -199,9 +201,15 @@ def test_uniform_buffer_has_no_priorities():
     update_priorities(rb, sample)  # a no-op
 
 
-def test_unknown_choices_are_rejected():
-    with pytest.raises(ValueError, match="replay.kind"):
-        make_replay_buffer(replay_cfg("lifo"), batch_size=8)
-    actor = make_actor(agent_cfg(), OBS, SPEC)
-    with pytest.raises(ValueError, match="agent.target_update"):
-        make_target_updater(agent_cfg(target_update="polyak"), make_loss(agent_cfg(), actor, SPEC))
+def test_unknown_choices_are_rejected_from_the_owners_lists(compose_config):
+    from safelane.agent import TARGET_UPDATERS
+    from safelane.replay import REPLAY_BUFFERS
+    from safelane.validation import ConfigError, validate_train_config
+
+    for override, owner in [
+        ("replay.kind=lifo", REPLAY_BUFFERS),
+        ("agent.target_update=polyak", TARGET_UPDATERS),
+    ]:
+        with pytest.raises(ConfigError, match=override.split("=")[0]) as error:
+            validate_train_config(compose_config(override))
+        assert str(list(owner)) in str(error.value)  # the allowed values come from the owner

@@ -20,7 +20,7 @@ KEEP_LANE = 1  # lateral actions: 0 left, 1 keep lane, 2 right
 @pytest.mark.parametrize("reward_name", REWARDS)
 def test_check_env_specs_for_every_env_and_reward(compose_config, env_name, reward_name):
     cfg = compose_config(f"env={env_name}", f"reward={reward_name}", "env.duration=3")
-    env = make_env(cfg.env, cfg.reward, seed=0)
+    env = make_env(cfg.env, cfg.reward, cfg.metrics, seed=0)
     check_env_specs(env, seed=0)
     env.close()
 
@@ -34,17 +34,17 @@ def test_observation_reaches_transforms_in_physical_units(compose_config):
         "longitudinal": False,
         "lateral": True,
     }
-    env = make_env(cfg.env, cfg.reward, seed=0)
+    env = make_env(cfg.env, cfg.reward, cfg.metrics, seed=0)
     td = env.reset()
     assert td["ego_speed"].item() == pytest.approx(25.0)  # highway-env's initial ego speed, m/s
-    assert td["observation"].shape == (cfg.env.observation_vehicles * 5,)
-    assert td["observation"].abs().max() <= 1  # the network sees a normalised, flat vector
+    assert td["observation"].shape == (cfg.env.observation_vehicles, 5)
+    assert td["observation"].abs().max() <= 1  # the network sees normalised rows, one per vehicle
     env.close()
 
 
 def test_meta_actions_give_five_actions(compose_config):
     cfg = compose_config("env=highway_fast", "env.actions=meta")
-    env = make_env(cfg.env, cfg.reward, seed=0)
+    env = make_env(cfg.env, cfg.reward, cfg.metrics, seed=0)
     assert env.action_spec.shape[-1] == 5
     env.close()
 
@@ -58,7 +58,7 @@ def test_parallel_rollout_reward_is_sum_of_terms_and_crashes_are_penalised(compo
     cfg = compose_config(
         "env=highway_fast", "env.vehicles_density=2.5", "env.vehicles_count=30", "env.duration=20"
     )
-    make = functools.partial(make_env, _plain(cfg.env), _plain(cfg.reward))
+    make = functools.partial(make_env, _plain(cfg.env), _plain(cfg.reward), _plain(cfg.metrics))
     env = ParallelEnv(2, make)
     try:
         env.set_seed(3)
@@ -96,7 +96,7 @@ def test_transforms_over_a_parallel_env_keep_per_env_state_across_partial_resets
         "env=highway_fast", "env.vehicles_density=2.5", "env.vehicles_count=30", "env.duration=15"
     )
     base = ParallelEnv(2, functools.partial(make_base_env, _plain(cfg.env)))
-    env = TransformedEnv(base, make_transforms(cfg.env, cfg.reward))
+    env = TransformedEnv(base, make_transforms(cfg.env, cfg.reward, cfg.metrics))
     try:
         env.set_seed(0)
         torch.manual_seed(0)

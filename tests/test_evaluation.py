@@ -21,14 +21,17 @@ from safelane.evaluation.config import (
     evaluation_seeds,
     training_seeds,
 )
-from safelane.evaluation.metrics import bootstrap_interval, episode_metrics, wilson_interval
+from safelane.evaluation.metrics import bootstrap_interval, wilson_interval
 from safelane.evaluation.policies import KeepLanePolicy, MobilPolicy, one_hot_action
 from safelane.evaluation.runner import Cell, cell_env_config, grid_cells, run_episode
+from safelane.metrics import compute, episode_metrics
 from safelane.transforms import EpisodeStatistics
 
 matplotlib.use("Agg")
 
 METRICS = {"ttc_thresholds": [1.5, 3.0], "headway_thresholds": [1.0]}
+TABLE = episode_metrics(METRICS)
+STEP = 1.0  # seconds per decision of the smoke env (policy_frequency 1 Hz)
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PLOTS = ["learning_curves", "collision_vs_density", "ttc_vs_density", "training_blocks"]
 ID_COLUMNS = ["group", "training_seed", "checkpoint", "density", "vehicles", "lanes", "eval_seed"]
@@ -81,18 +84,18 @@ def test_weaving_policy_changes_lane_every_step(smoke_cfg):
     """From any lane of a 3-lane road, 'left unless in the leftmost lane, then right' changes lane
     at every 1 Hz decision (a lane change completes within one step): lane changes == steps."""
     env_cfg = dict(smoke_cfg.env, vehicles_count=1, duration=8)
-    env = make_env(env_cfg, smoke_cfg.reward, metrics_cfg=METRICS)
+    env = make_env(env_cfg, smoke_cfg.reward, METRICS)
 
     def weave(td):
         td["action"] = one_hot_action(env, 2 if int(td["ego_lane"]) == 0 else 0)
         return td
 
     for seed in (1_000_001, 1_000_002):
-        metrics = run_episode(env, weave, seed, 100, METRICS)
+        metrics = run_episode(env, weave, seed, 100, TABLE, STEP)
         assert metrics["length"] == 8  # the full duration: 8 s at 1 Hz
         assert metrics["lane_changes"] == metrics["length"]
         assert metrics["mean_speed"] == pytest.approx(metrics["distance"] / metrics["length"])
-    keep = run_episode(env, KeepLanePolicy(env), 1_000_002, 100, METRICS)
+    keep = run_episode(env, KeepLanePolicy(env), 1_000_002, 100, TABLE, STEP)
     assert keep["lane_changes"] == 0
     env.close()
 
@@ -101,7 +104,7 @@ def test_forced_collision_counts_once(smoke_cfg):
     """Dense traffic at 25 m/s held speed, never changing lane: the ego rear-ends a slower car;
     the episode ends at that step and counts one collision."""
     env_cfg = dict(smoke_cfg.env, vehicles_count=50, vehicles_density=3.0, duration=20)
-    env = make_env(env_cfg, smoke_cfg.reward, metrics_cfg=METRICS)
+    env = make_env(env_cfg, smoke_cfg.reward, METRICS)
     policy = KeepLanePolicy(env)
     for seed in (1_000_000, 1_000_002):
         env.set_seed(seed)
@@ -111,7 +114,7 @@ def test_forced_collision_counts_once(smoke_cfg):
         assert rollout["next", "terminated"].squeeze(-1).nonzero().flatten().tolist() == [
             len(rollout) - 1
         ]
-        metrics = run_episode(env, policy, seed, 100, METRICS)
+        metrics = run_episode(env, policy, seed, 100, TABLE, STEP)
         assert metrics["collision"] == 1.0
         assert metrics["length"] == len(rollout) < 20
         assert metrics["min_ttc"] < 1.5
@@ -119,7 +122,7 @@ def test_forced_collision_counts_once(smoke_cfg):
 
 
 def test_ttc_and_headway_violations_counted_on_a_constructed_episode():
-    stats = EpisodeStatistics(ttc_thresholds=(1.5, 3.0), headway_thresholds=(1.0,))
+    stats = EpisodeStatistics(ttc_thresholds=(1.5, 3.0), headway_thresholds=(1.0,), step_duration=1)
     ttc = [5.0, 2.0, 1.0, 0.5, 4.0]
     headway = [2.0, 0.8, 0.9, 3.0, 0.5]
 
@@ -142,8 +145,8 @@ def test_ttc_and_headway_violations_counted_on_a_constructed_episode():
     state = stats._reset(TensorDict(), step(10.0, 10.0))
     for t, h in zip(ttc, headway, strict=True):
         state = stats._step(state, step(t, h))
-    last = {key: float(state[key]) for key in stats.out_keys}
-    metrics = episode_metrics(last, 1.0, [1.5, 3.0], [1.0])
+    values = compute(TABLE, state, 1.0, dtype=torch.float64)
+    metrics = {name: float(value) for name, value in values.items()}
     assert metrics["ttc_violations_1.5s"] == 2  # 1.0, 0.5
     assert metrics["ttc_violations_3s"] == 3  # 2.0, 1.0, 0.5
     assert metrics["unsafe_headway_1s"] == 3  # 0.8, 0.9, 0.5
@@ -173,8 +176,8 @@ def test_grid_scales_vehicles_with_density(smoke_cfg):
 
 
 def test_mobil_baseline_drives(smoke_cfg):
-    env = make_env(dict(smoke_cfg.env, duration=5), smoke_cfg.reward, metrics_cfg=METRICS)
-    metrics = run_episode(env, MobilPolicy(env), 1_000_000, 100, METRICS)
+    env = make_env(dict(smoke_cfg.env, duration=5), smoke_cfg.reward, METRICS)
+    metrics = run_episode(env, MobilPolicy(env), 1_000_000, 100, TABLE, STEP)
     assert 1 <= metrics["length"] <= 5
     env.close()
 
@@ -184,13 +187,13 @@ def test_evaluation_seeds_never_overlap_training_seeds(compose_config):
     grid = compose_config("eval=default", config_name="evaluate").eval
     seeds = evaluation_seeds(grid)
     assert len(seeds) == grid.episodes_per_cell
-    offset = compose_config().eval.seed_offset  # the training config's eval env offset
+    offset = compose_config().greedy_eval.seed_offset  # the in-training greedy episodes' offset
     for seed in range(0, 100_000, 7):
-        train = {"seed": seed, "eval": {"seed_offset": offset}}
+        train = {"seed": seed, "greedy_eval": {"seed_offset": offset}}
         assert not set(seeds) & training_seeds(train)
         check_disjoint_seeds(seeds, [("agent", train)])
     train = compose_config("seed=5")
-    assert training_seeds(train) == {5} | {100005 + i for i in range(train.eval.episodes)}
+    assert training_seeds(train) == {5} | {100005 + i for i in range(train.greedy_eval.episodes)}
     with pytest.raises(EvaluationError, match=r"eval.seed_base.*training seeds"):
         check_disjoint_seeds(evaluation_seeds(dict(grid, seed_base=100000)), [("agent", train)])
 
@@ -265,7 +268,7 @@ def bad_inputs(sweep: Path, tmp: Path) -> dict[str, tuple[list[str], str]]:
         "corrupt": ([f"checkpoint={corrupt}"], "corrupt or truncated"),
         "observation_size": (
             [f"checkpoint={checkpoint}", "+eval.env_overrides.observation_vehicles=5"],
-            "observation size",
+            "observation shape",
         ),
         "action_size": (
             [f"checkpoint={checkpoint}", "+eval.env_overrides.actions=meta"],

@@ -13,7 +13,7 @@ def test_readme_user_example_runs(capsys):
     exec(compile(match.group(1), "README.md", "exec"), namespace)
     rollout = namespace["rollout"]
     assert ("next", "reward_safety") in rollout.keys(True)
-    assert rollout["next", "observation"].shape[-1] == 50
+    assert rollout["next", "observation"].shape[-2:] == (10, 5)  # one scaled row per vehicle
     assert "tensor" in capsys.readouterr().out
 
 

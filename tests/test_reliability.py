@@ -11,7 +11,7 @@ import pytest
 import torch
 from conftest import REPO_ROOT
 
-from safelane.checkpoint import CheckpointError, CheckpointManager, load_checkpoint
+from safelane.checkpoint import CheckpointError, CheckpointManager, load_agent
 
 RUN = [
     "experiment=smoke",
@@ -21,7 +21,7 @@ RUN = [
     "budget.updates_per_batch=4",
     "checkpoint.interval_frames=20",
     "checkpoint.keep=2",
-    "eval.interval_frames=100",
+    "greedy_eval.interval_frames=100",
     "replay.capacity=500",
 ]
 
@@ -62,9 +62,8 @@ def kill_after_checkpoint(run_dir: Path, frames: int, *args) -> None:
     process.wait()
 
 
-def final_weights(run_dir: Path) -> dict:
-    state = load_checkpoint(CheckpointManager(run_dir / "checkpoints").latest())
-    return state
+def final_weights(run_dir: Path):
+    return load_agent(CheckpointManager(run_dir / "checkpoints").latest())
 
 
 def logs(run_dir: Path) -> dict[str, list[str]]:
@@ -78,11 +77,12 @@ def logs(run_dir: Path) -> dict[str, list[str]]:
     return out
 
 
-def assert_same_weights(a: dict, b: dict) -> None:
+def assert_same_weights(a, b) -> None:
     for part in ("actor", "loss_module"):
-        assert a[part].keys() == b[part].keys()
-        for key in a[part]:
-            assert torch.equal(a[part][key], b[part][key]), f"{part}.{key} differs"
+        weights_a, weights_b = getattr(a, part), getattr(b, part)
+        assert weights_a.keys() == weights_b.keys()
+        for key in weights_a:
+            assert torch.equal(weights_a[key], weights_b[key]), f"{part}.{key} differs"
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +115,7 @@ def test_resume_after_two_sigkills_matches_the_uninterrupted_run(uninterrupted, 
     assert out.returncode == 0, out.stderr
     assert "resuming" in out.stdout
     state = final_weights(run_dir)
-    assert state["counters"]["frames"] == 200
+    assert state.frames == 200
     resumed_logs, reference = logs(run_dir), logs(uninterrupted)
     for name, rows in resumed_logs.items():
         steps = [row.split(",")[0 if name != "episodes.csv" else 0] for row in rows]
@@ -124,7 +124,14 @@ def test_resume_after_two_sigkills_matches_the_uninterrupted_run(uninterrupted, 
     assert_same_weights(state, final_weights(uninterrupted))
     # only the last K checkpoints are kept, each complete
     names = sorted(p.name for p in (run_dir / "checkpoints").iterdir())
-    assert names == ["checkpoint_180.pt", "checkpoint_200.pt", "replay_180", "replay_200"]
+    assert names == [
+        "checkpoint_180.pt",
+        "checkpoint_200.pt",
+        "replay_180",
+        "replay_200",
+        "resume_180.pt",
+        "resume_200.pt",
+    ]
 
 
 def test_resuming_a_finished_run_does_nothing(uninterrupted):
@@ -147,13 +154,22 @@ def test_resume_false_refuses_to_overwrite(uninterrupted):
     assert out.returncode == 2 and "resume=true" in out.stderr
 
 
-def test_kill_during_checkpoint_write_keeps_previous(tmp_path):
+def test_kill_during_checkpoint_write_keeps_previous(uninterrupted, tmp_path):
+    agent = load_agent(CheckpointManager(uninterrupted / "checkpoints").latest())
     manager = CheckpointManager(tmp_path, keep=2)
-    manager.save({"config": {}, "actor": {}, "observation_size": 1, "num_actions": 1}, 10)
-    # a write killed midway leaves only a temporary file behind
+    entries = {
+        "config": agent.config,
+        "observation_shape": list(agent.observation_shape),
+        "num_actions": agent.num_actions,
+        "actor": agent.actor,
+        "loss_module": agent.loss_module,
+    }
+    manager.save(entries, {"counters": {}}, 10)
+    # a write killed midway leaves only temporary files behind
+    (tmp_path / "resume_20.pt.tmp").write_bytes(b"partial")
     (tmp_path / "checkpoint_20.pt.tmp").write_bytes(b"partial")
     assert manager.latest() == tmp_path / "checkpoint_10.pt"
-    assert load_checkpoint(manager.latest())["observation_size"] == 1
+    assert load_agent(manager.latest()).frames == 10
 
 
 @pytest.mark.parametrize("damage", ["truncate", "random"])
@@ -163,9 +179,9 @@ def test_corrupt_checkpoint_is_detected(uninterrupted, tmp_path, damage):
     data = good.read_bytes()
     bad.write_bytes(data[: len(data) // 2] if damage == "truncate" else os.urandom(len(data)))
     with pytest.raises(CheckpointError, match="corrupt or truncated"):
-        load_checkpoint(bad)
+        load_agent(bad)
     with pytest.raises(CheckpointError, match="not found"):
-        load_checkpoint(tmp_path / "missing.pt")
+        load_agent(tmp_path / "missing.pt")
     # resuming a run whose latest checkpoint is damaged fails with one line
     run_dir = tmp_path / "run"
     (run_dir / "checkpoints").mkdir(parents=True)
@@ -183,8 +199,8 @@ def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(tmp_path):
     assert "non-finite" in out.stderr and "Traceback" not in out.stderr
     kept = CheckpointManager(run_dir / "checkpoints").latest()
     assert kept is not None
-    state = load_checkpoint(kept)
-    assert all(torch.isfinite(v).all() for v in state["actor"].values())
+    state = load_agent(kept)
+    assert all(torch.isfinite(v).all() for v in state.actor.values())
 
 
 BAD_INPUTS = [
@@ -198,7 +214,7 @@ BAD_INPUTS = [
     ("agent.tau=1.5", "agent.tau"),
     ("agent.eps_end=0.9", "agent.eps_end"),  # above eps_start ...
     ("budget.frames_per_batch=400", "budget.frames_per_batch"),  # > total_frames (200)
-    ("eval.episodes=0", "eval.episodes"),
+    ("greedy_eval.episodes=0", "greedy_eval.episodes"),
     ("env.id=merge-v0", "env.id"),
     ("reward=fancy", "reward/fancy"),
     ("experiment=fancy", "experiment/fancy"),

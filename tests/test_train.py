@@ -9,7 +9,7 @@ import pytest
 import torch
 from conftest import REPO_ROOT
 
-from safelane.checkpoint import load_checkpoint
+from safelane.checkpoint import load_agent
 
 PRESETS = ["baseline", "full", "no_adaptive", "no_per", "single_objective"]
 SMALL = [
@@ -17,8 +17,8 @@ SMALL = [
     "replay.capacity=1000",
     "env.vehicles_count=10",
     "env.duration=10",
-    "eval.episodes=1",
-    "eval.interval_frames=40",
+    "greedy_eval.episodes=1",
+    "greedy_eval.interval_frames=40",
     "checkpoint.interval_frames=40",
     "progress_bar=false",
 ]
@@ -80,10 +80,11 @@ def test_train_adaptive_prioritized_logs_and_checkpoints(tmp_path):
     assert (run_dir / ".hydra" / "config.yaml").is_file()  # the resolved config
     logs = scalars(run_dir)
     for name in [
-        "train/episode_return",
-        "train/episode_env_return",
+        "train/shaped_return",
+        "train/env_return",
         "train/collision",
-        "train/episode_reward_safety",
+        "train/mean_speed",
+        "train/return_safety",
         "train/ttc_violations_1.5s",
         "train/unsafe_headway_1s",
         "train/loss",
@@ -91,24 +92,26 @@ def test_train_adaptive_prioritized_logs_and_checkpoints(tmp_path):
         "train/epsilon",
         "train/beta",
         "time/fps",
-        "eval/episode_return",
-        "eval/collision",
+        "greedy_eval/shaped_return",
+        "greedy_eval/collision",
     ]:
         assert logs.get(name), f"{name} not logged"
     beta = [v for _, v in logs["train/beta"]]
     assert beta[-1] > beta[0]  # annealed towards 1
     epsilon = [v for _, v in logs["train/epsilon"]]
     assert epsilon == sorted(epsilon, reverse=True)
-    checkpoint = load_checkpoint(run_dir / "checkpoints" / "checkpoint_60.pt")
-    assert checkpoint["counters"]["frames"] == 60
+    checkpoint = load_agent(run_dir / "checkpoints" / "checkpoint_60.pt")
+    assert checkpoint.frames == 60
+    resume = torch.load(run_dir / "checkpoints" / "resume_60.pt", weights_only=False)
     header, *episodes = (run_dir / "episodes.csv").read_text().splitlines()
-    assert header.startswith("episode,frame,episode_return,episode_env_return")
-    assert len(episodes) == checkpoint["counters"]["episodes"] > 0
-    assert checkpoint["config"]["reward"]["name"] == "adaptive"
-    assert {"actor", "loss_module", "optimizer", "egreedy"} <= checkpoint.keys()
-    target_keys = [k for k in checkpoint["loss_module"] if k.startswith("target_value_network")]
+    assert header.startswith("episode,frame,collision,env_return")
+    assert "shaped_return" in header.split(",")
+    assert len(episodes) == resume["counters"]["episodes"] > 0
+    assert checkpoint.config["reward"]["name"] == "adaptive"
+    assert {"optimizer", "egreedy", "simulator", "collector_step", "rng"} <= resume.keys()
+    target_keys = [k for k in checkpoint.loss_module if k.startswith("target_value_network")]
     assert target_keys, "the target network is saved"
-    assert all(torch.isfinite(v).all() for v in checkpoint["actor"].values())
+    assert all(torch.isfinite(v).all() for v in checkpoint.actor.values())
 
 
 def test_multirun_sweeps_the_five_presets(tmp_path):
@@ -126,9 +129,7 @@ def test_multirun_sweeps_the_five_presets(tmp_path):
         run_dir = sweep_dir / preset / "seed0"
         assert (run_dir / "checkpoints" / "checkpoint_60.pt").is_file(), preset
         assert (
-            load_checkpoint(run_dir / "checkpoints" / "checkpoint_60.pt")["config"][
-                "experiment_name"
-            ]
+            load_agent(run_dir / "checkpoints" / "checkpoint_60.pt").config["experiment_name"]
             == preset
         )
 

@@ -1,5 +1,7 @@
 # Double DQN (the paper's settings where it gives them).
-hidden_sizes: [256, 256]   # MLP, ReLU
+defaults:
+  - network: mlp           # the Q-network: conf/agent/network/<name>.yaml (agent/network=...)
+
 gamma: 0.99
 lr: 1.0e-3
 batch_size: 64

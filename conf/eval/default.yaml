@@ -9,9 +9,6 @@ seed_base: 1000000               # evaluation seeds: seed_base .. seed_base + ep
 max_steps: 10000                 # rollout cap (highway-env truncates at env.duration long before)
 env_overrides:                   # applied to every agent's training env config (e.g. duration: 20)
   fast_sim: true                 # the accelerated, bit-identical simulation (false: stock highway-env)
-metrics:                         # reward-independent safety counts (thresholds in seconds)
-  ttc_thresholds: [1.5, 3.0]
-  headway_thresholds: [1.0]
 rule_policies: [keep_lane, mobil]  # rule-based baselines (no training): always keep lane; IDM/MOBIL
 report:
   confidence: 0.95

@@ -11,7 +11,7 @@ replay:
 env:
   vehicles_count: 10
   duration: 10
-eval:
+greedy_eval:
   interval_frames: 40
   episodes: 1
 checkpoint:

@@ -1,11 +1,11 @@
-"""Checks of the evaluation config that need neither torch nor an env (fast, run first)."""
+"""Checks of the evaluation config that need no env (run first), and the evaluation seeds."""
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-RULE_POLICIES = ("keep_lane", "mobil")
+from safelane.evaluation.policies import RULE_POLICY_CLASSES
 
 
 class EvaluationError(ValueError):
@@ -47,9 +47,9 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         raise EvaluationError(f"eval.lanes={lanes} must hold positive lane counts")
     _ints("eval.seed_base", [grid.get("seed_base")])
     for policy in grid.get("rule_policies") or []:
-        if policy not in RULE_POLICIES:
+        if policy not in RULE_POLICY_CLASSES:
             raise EvaluationError(
-                f"eval.rule_policies: unknown policy {policy!r} (one of {list(RULE_POLICIES)})"
+                f"eval.rule_policies: unknown policy {policy!r} (one of {list(RULE_POLICY_CLASSES)})"
             )
     report = grid["report"]
     if not 0 < float(report["confidence"]) < 1:
@@ -65,10 +65,10 @@ def evaluation_seeds(grid: Mapping[str, Any]) -> list[int]:
 
 
 def training_seeds(train_cfg: Mapping[str, Any]) -> set[int]:
-    """The env seeds a training run used: ``seed`` (training env) and ``seed + eval.seed_offset + i``
-    for each of its ``eval.episodes`` in-training greedy evaluation episodes."""
+    """The env seeds a training run used: ``seed`` (training env) and ``seed +
+    greedy_eval.seed_offset + i`` for each of its ``greedy_eval.episodes`` in-training episodes."""
     seed = int(train_cfg["seed"])
-    train_eval = train_cfg.get("eval", {})
+    train_eval = train_cfg.get("greedy_eval", {})
     offset = train_eval.get("seed_offset")
     if offset is None:
         return {seed}

@@ -1,78 +1,13 @@
-"""Per-episode evaluation metrics and their aggregates with 95% intervals.
-
-Every metric comes from the simulator (collision, speed) or from the observation (TTC, headway,
-lane changes) through :class:`~safelane.transforms.EpisodeStatistics`, never from the reward an
-agent was trained on; the agent's shaped return is kept, but as a separate, non-comparable column.
-"""
+"""Aggregates of per-episode metrics (:mod:`safelane.metrics`) with 95% intervals."""
 
 from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 
 import numpy as np
 from scipy import stats
-
-from safelane.transforms.episode import threshold_key
-
-
-@dataclass(frozen=True)
-class Metric:
-    column: str  # column of episodes.csv
-    label: str  # column title of report.md
-    comparable: bool = True  # False: depends on the agent's own reward
-
-
-def metric_table(
-    ttc_thresholds: Sequence[float], headway_thresholds: Sequence[float]
-) -> list[Metric]:
-    """The metrics of one evaluation episode, in report order."""
-    metrics = [
-        Metric("collision", "collision rate"),
-        Metric("env_return", "native return"),
-        Metric("distance", "distance [m]"),
-        Metric("mean_speed", "mean speed [m/s]"),
-        Metric("length", "length [steps]"),
-        Metric("lane_changes", "lane changes"),
-    ]
-    metrics += [Metric(f"ttc_violations_{t:g}s", f"TTC < {t:g} s [steps]") for t in ttc_thresholds]
-    metrics += [
-        Metric(f"unsafe_headway_{t:g}s", f"headway < {t:g} s [steps]") for t in headway_thresholds
-    ]
-    metrics += [
-        Metric("min_ttc", "min TTC [s]"),
-        Metric("shaped_return", "shaped return (own reward, not comparable)", comparable=False),
-    ]
-    return metrics
-
-
-def episode_metrics(
-    last_step: Mapping[str, float],
-    step_duration: float,
-    ttc_thresholds: Sequence[float],
-    headway_thresholds: Sequence[float],
-) -> dict[str, float]:
-    """An episode's metrics from the ``EpisodeStatistics`` keys at its last step
-    (``rollout["next"][-1]``, values as floats)."""
-    length = float(last_step["episode_length"])
-    distance = float(last_step["episode_distance"])
-    out = {
-        "collision": float(float(last_step["episode_crashed"]) > 0),
-        "env_return": float(last_step["episode_env_reward"]),
-        "distance": distance,
-        "mean_speed": distance / (length * step_duration) if length > 0 else math.nan,
-        "length": length,
-        "lane_changes": float(last_step["episode_lane_change"]),
-    }
-    for t in ttc_thresholds:
-        out[f"ttc_violations_{t:g}s"] = float(last_step[threshold_key("ttc", t)])
-    for t in headway_thresholds:
-        out[f"unsafe_headway_{t:g}s"] = float(last_step[threshold_key("headway", t)])
-    out["min_ttc"] = float(last_step["episode_min_ttc"])
-    out["shaped_return"] = float(last_step["episode_reward"])
-    return out
 
 
 def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:

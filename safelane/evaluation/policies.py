@@ -10,6 +10,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
+from safelane.torchrl_access import gym_env
+
 LANE_LEFT, KEEP_LANE, LANE_RIGHT = 0, 1, 2
 
 
@@ -31,12 +33,6 @@ class KeepLanePolicy:
         return tensordict
 
 
-def highway_unwrapped(env: EnvBase):
-    """The highway-env ``AbstractEnv`` under a (transformed) TorchRL ``GymEnv``."""
-    base = env.base_env if hasattr(env, "base_env") else env
-    return base._env.unwrapped
-
-
 class MobilPolicy:
     """The ego changes lane when highway-env's MOBIL model (the rule its IDM traffic follows)
     says so: an IDM/MOBIL shadow of the ego, with the ego's state, is asked about each side lane
@@ -50,7 +46,7 @@ class MobilPolicy:
         self.actions = {i: one_hot_action(env, i) for i in (LANE_LEFT, KEEP_LANE, LANE_RIGHT)}
 
     def decide(self) -> int:
-        highway = highway_unwrapped(self.env)
+        highway = gym_env(self.env).unwrapped
         road, ego = highway.road, highway.vehicle
         if ego is None or ego.crashed or ego.lane_index != ego.target_lane_index:
             return KEEP_LANE

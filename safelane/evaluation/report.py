@@ -19,13 +19,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from safelane.evaluation.metrics import (
-    Metric,
-    bootstrap_interval,
-    metric_table,
-    nanmean,
-    wilson_interval,
-)
+from safelane import metrics as episode
+from safelane.evaluation.metrics import bootstrap_interval, nanmean, wilson_interval
+from safelane.metrics import EpisodeMetric
 
 PLOTS = (
     "learning_curves.png",
@@ -33,7 +29,6 @@ PLOTS = (
     "ttc_vs_density.png",
     "training_blocks.png",
 )
-ID_COLUMNS = ["group", "training_seed", "checkpoint", "density", "vehicles", "lanes", "eval_seed"]
 
 
 # -- numbers ---------------------------------------------------------------------------------------
@@ -82,13 +77,13 @@ def mean_interval(
 
 def collision_interval(rows: pd.DataFrame, confidence: float) -> tuple[float, float, float]:
     n = len(rows)
-    k = int(rows["collision"].sum())
+    k = int(rows[episode.COLLISION].sum())
     low, high = wilson_interval(k, n, confidence)
     return (k / n if n else math.nan), low, high
 
 
 def summary_table(
-    episodes: pd.DataFrame, metrics: Sequence[Metric], report_cfg: Mapping[str, Any]
+    episodes: pd.DataFrame, metrics: Sequence[EpisodeMetric], report_cfg: Mapping[str, Any]
 ) -> str:
     """Markdown: agents x metrics, with intervals."""
     confidence = float(report_cfg["confidence"])
@@ -98,10 +93,10 @@ def summary_table(
         rows = episodes[episodes["group"] == group]
         cells = [group, str(len(rows)), resampling_unit(rows)]
         for metric in metrics:
-            if metric.column == "collision":
+            if metric.name == episode.COLLISION:
                 cells.append(fmt(*collision_interval(rows, confidence)))
             else:
-                cells.append(fmt(*mean_interval(rows, metric.column, report_cfg)))
+                cells.append(fmt(*mean_interval(rows, metric.name, report_cfg)))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -173,7 +168,7 @@ def block_table(logs: Mapping[str, list[pd.DataFrame]], block: int) -> tuple[str
     records = []
     for group, runs in logs.items():
         for seed_index, run in enumerate(runs):
-            if "episode_return" not in run or "episode_env_return" not in run:
+            if episode.SHAPED_RETURN not in run or episode.ENV_RETURN not in run:
                 continue
             blocks = run.assign(block=run["episode"] // block).groupby("block")
             for b, rows in blocks:
@@ -182,8 +177,8 @@ def block_table(logs: Mapping[str, list[pd.DataFrame]], block: int) -> tuple[str
                         "group": group,
                         "run": seed_index,
                         "block": int(b),
-                        "shaped": rows["episode_return"].mean(),
-                        "native": rows["episode_env_return"].mean(),
+                        "shaped": rows[episode.SHAPED_RETURN].mean(),
+                        "native": rows[episode.ENV_RETURN].mean(),
                     }
                 )
     if not records:
@@ -229,7 +224,10 @@ def plot_learning_curves(logs, path: Path, report_cfg) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for ax, (column, title) in zip(
         axes,
-        [("episode_env_return", "native return (training episodes)"), ("collision", "collision")],
+        [
+            (episode.ENV_RETURN, "native return (training episodes)"),
+            (episode.COLLISION, "collision"),
+        ],
         strict=True,
     ):
         for group, runs in sorted(logs.items()):
@@ -280,7 +278,7 @@ def plot_ttc_vs_density(
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(thresholds), figsize=(5.5 * len(thresholds), 4), squeeze=False)
     for ax, t in zip(axes[0], thresholds, strict=True):
-        column = f"ttc_violations_{t:g}s"
+        column = episode.ttc_violations(t)
         for group in group_order(episodes):
             rows = episodes[episodes["group"] == group]
             densities = sorted(rows["density"].unique())
@@ -331,9 +329,8 @@ def build_report(
     grid = cfg["eval"]
     report_cfg = grid["report"]
     confidence = float(report_cfg["confidence"])
-    ttc = [float(t) for t in grid["metrics"]["ttc_thresholds"]]
-    headway = [float(t) for t in grid["metrics"]["headway_thresholds"]]
-    metrics = metric_table(ttc, headway)
+    ttc = [float(t) for t in cfg["metrics"]["ttc_thresholds"]]
+    metrics = [m for m in episode.episode_metrics(cfg["metrics"]) if m.label is not None]
     episodes.to_csv(directory / "episodes.csv", index=False)
 
     summary = summary_table(episodes, metrics, report_cfg)

@@ -16,18 +16,18 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torchrl.envs import ExplorationType, set_exploration_type
 
-from safelane.agent import make_actor
-from safelane.checkpoint import CheckpointManager, load_checkpoint
-from safelane.env import make_env
+from safelane import metrics as episode
+from safelane.checkpoint import AgentFile, CheckpointManager, load_agent
+from safelane.env import action_mask_key, make_env, observation_shape, step_duration
 from safelane.evaluation.config import (
     EvaluationError,
     check_disjoint_seeds,
     evaluation_seeds,
 )
-from safelane.evaluation.metrics import episode_metrics
 from safelane.evaluation.policies import RULE_POLICY_CLASSES
+from safelane.policy import build_actor
+from safelane.rollout import greedy_episode
 
 
 @dataclass
@@ -38,7 +38,7 @@ class Agent:
     training_seed: int | None
     config: dict  # the resolved training config (rule-based: the reference agent's)
     checkpoint: Path | None = None
-    state: dict | None = field(default=None, repr=False)
+    state: AgentFile | None = field(default=None, repr=False)
     rule: str | None = None
 
     @property
@@ -79,12 +79,12 @@ def find_checkpoints(sweep_dir: str | Path) -> list[Path]:
 
 def load_agents(checkpoint: str | None, sweep_dir: str | None) -> list[Agent]:
     """The trained agents of ``checkpoint=`` or ``sweep_dir=``, grouped by ``experiment_name``
-    (raises ``CheckpointError`` for a missing, truncated or corrupt file)."""
+    (raises ``CheckpointError`` for a missing, truncated, corrupt or unsafe file)."""
     paths = [Path(checkpoint)] if checkpoint is not None else find_checkpoints(sweep_dir)
     agents = []
     for path in paths:
-        state = load_checkpoint(path)
-        config = state["config"]
+        state = load_agent(path)
+        config = state.config
         agents.append(
             Agent(
                 group=str(config.get("experiment_name", "agent")),
@@ -128,55 +128,33 @@ def build_policy(agent: Agent, env):
     if agent.rule is not None:
         return RULE_POLICY_CLASSES[agent.rule](env)
     state = agent.state
-    observation_size = int(env.observation_spec["observation"].shape[-1])
-    num_actions = int(env.action_spec.shape[-1])
-    if int(state["observation_size"]) != observation_size:
+    shape, num_actions = observation_shape(env), int(env.action_spec.shape[-1])
+    if tuple(state.observation_shape) != shape:
         raise EvaluationError(
-            f"checkpoint {agent.checkpoint}: observation size {state['observation_size']} does not "
-            f"match the evaluation env's {observation_size} (env.observation_vehicles)"
+            f"checkpoint {agent.checkpoint}: observation shape {list(state.observation_shape)} "
+            f"does not match the evaluation env's {list(shape)} (env.observation_vehicles)"
         )
-    if int(state["num_actions"]) != num_actions:
+    if state.num_actions != num_actions:
         raise EvaluationError(
-            f"checkpoint {agent.checkpoint}: {state['num_actions']} actions do not match the "
+            f"checkpoint {agent.checkpoint}: {state.num_actions} actions do not match the "
             f"evaluation env's {num_actions} (env.actions)"
         )
-    actor = make_actor(agent.config["agent"], observation_size, env.action_spec)
-    try:
-        actor.load_state_dict(state["actor"])
-    except RuntimeError as error:
-        first = str(error).strip().splitlines()[0]
-        raise EvaluationError(f"checkpoint {agent.checkpoint}: actor weights: {first}") from None
-    actor.eval()
-    return actor
+    return build_actor(state, action_mask_key=action_mask_key(env))
 
 
-def run_episode(env, policy, seed: int, max_steps: int, metrics_cfg: Mapping) -> dict[str, float]:
-    """One greedy episode seeded with ``seed``; its metrics."""
-    env.set_seed(int(seed))
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        rollout = env.rollout(int(max_steps), policy, break_when_any_done=True)
-    last = rollout["next"][-1]
-    keys = [k for k in last.keys() if isinstance(k, str) and k.startswith("episode_")]  # noqa: SIM118 (iterating a TensorDict walks its batch)
-    values = {key: float(last[key].reshape(-1)[0]) for key in keys}
-    step_duration = 1.0 / float(env_policy_frequency(env))
-    return episode_metrics(
-        values, step_duration, metrics_cfg["ttc_thresholds"], metrics_cfg["headway_thresholds"]
-    )
-
-
-def env_policy_frequency(env) -> float:
-    return float(env.base_env._env.unwrapped.config["policy_frequency"])
+def run_episode(env, policy, seed: int, max_steps: int, table, seconds_per_step: float):
+    """One greedy episode seeded with ``seed``; its metrics (float64, as floats)."""
+    last = greedy_episode(env, policy, seed, max_steps)
+    values = episode.compute(table, last, seconds_per_step, dtype=torch.float64)
+    return {name: float(value) for name, value in values.items()}
 
 
 def evaluate_agents(cfg: Mapping[str, Any], agents: list[Agent], log=print) -> list[dict]:
     """Every agent on every cell, ``episodes_per_cell`` seeded episodes each: one row per episode."""
-    grid = cfg["eval"]
+    grid, metrics_cfg = cfg["eval"], cfg["metrics"]
     seeds = evaluation_seeds(grid)
     check_disjoint_seeds(seeds, [(a.name, a.config) for a in agents if a.rule is None])
-    metrics_cfg = {
-        "ttc_thresholds": [float(t) for t in grid["metrics"]["ttc_thresholds"]],
-        "headway_thresholds": [float(t) for t in grid["metrics"]["headway_thresholds"]],
-    }
+    table = [m for m in episode.episode_metrics(metrics_cfg) if m.label is not None]
     rows = []
     for agent in agents:
         cells = grid_cells(grid, agent.config["env"])
@@ -184,13 +162,20 @@ def evaluate_agents(cfg: Mapping[str, Any], agents: list[Agent], log=print) -> l
             env_cfg = cell_env_config(agent.config["env"], cell, grid.get("env_overrides") or {})
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # gymnasium's env-checker chatter
-                env = make_env(env_cfg, agent.config["reward"], metrics_cfg=metrics_cfg)
+                env = make_env(
+                    env_cfg,
+                    agent.config["reward"],
+                    metrics_cfg,
+                    shield_cfg=agent.config.get("shield"),
+                )
             try:
                 policy = build_policy(agent, env)
                 for seed in seeds:
-                    metrics = run_episode(env, policy, seed, int(grid["max_steps"]), metrics_cfg)
+                    metrics = run_episode(
+                        env, policy, seed, int(grid["max_steps"]), table, step_duration(env_cfg)
+                    )
                     if agent.rule is not None:
-                        metrics["shaped_return"] = math.nan  # no reward of its own
+                        metrics[episode.SHAPED_RETURN] = math.nan  # no reward of its own
                     rows.append(
                         {
                             "group": agent.group,

@@ -1,5 +1,9 @@
 """SafeLane's TorchRL transforms: safety features, the adaptive reward, the network's observation.
 
+A standalone library: it imports only torch, tensordict, torchrl and numpy (a test checks this),
+each transform checks its own arguments (``ValueError``), and :mod:`safelane.transforms.keys` spells
+every TensorDict key they read or write.
+
 Append them to any TorchRL env built over highway-env (observation config
 :data:`KINEMATICS_OBSERVATION`), in this order::
 
@@ -8,14 +12,15 @@ Append them to any TorchRL env built over highway-env (observation config
         SafetyFeatures(lanes_count=3), AdaptiveSafetyReward(), NormalizeKinematics(lanes_count=3)))
 """
 
+from safelane.transforms import keys
 from safelane.transforms.episode import EpisodeStatistics
 from safelane.transforms.info import HighwayInfoReader
+from safelane.transforms.keys import REWARD_TERM_KEYS, SAFETY_FEATURE_KEYS
 from safelane.transforms.observation import NormalizeKinematics
-from safelane.transforms.reward import REWARD_TERM_KEYS, AdaptiveSafetyReward, shortfall
+from safelane.transforms.reward import AdaptiveSafetyReward, shortfall
 from safelane.transforms.safety_features import (
     KINEMATICS_FEATURES,
     KINEMATICS_OBSERVATION,
-    SAFETY_FEATURE_KEYS,
     SafetyFeatures,
     time_headway,
     time_to_collision,
@@ -34,4 +39,5 @@ __all__ = [
     "shortfall",
     "time_headway",
     "time_to_collision",
+    "keys",
 ]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict import TensorDictBase
 
@@ -32,3 +34,13 @@ def keep_where_not_reset(
         return fresh
     mask = reset_mask(tensordict, tensordict_reset, fresh)
     return torch.where(mask, fresh, previous.to(fresh.dtype).reshape(fresh.shape))
+
+
+def check_number(name: str, value, ok, allowed: str) -> float:
+    """``value`` as a float, or ``ValueError("<name>=<value> ... must be <allowed>")``: each
+    transform checks its own arguments, and the app's config checks report these messages."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name}={value!r} is not a number: must be {allowed}")
+    if not ok(value):
+        raise ValueError(f"{name}={value!r} is out of range: must be {allowed}")
+    return float(value)

@@ -9,14 +9,25 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
-from safelane.transforms._common import keep_where_not_reset
-from safelane.transforms.reward import REWARD_TERM_KEYS
+from safelane.transforms import keys
+from safelane.transforms._common import check_number, keep_where_not_reset
+from safelane.transforms.keys import (
+    EPISODE_DISTANCE,
+    EPISODE_LENGTH,
+    EPISODE_MIN_TTC,
+    REWARD_TERM_KEYS,
+    episode_headway_below,
+    episode_sum,
+    episode_ttc_below,
+)
 
-DEFAULT_SUM_KEYS = ("reward", "env_reward", *REWARD_TERM_KEYS, "lane_change", "crashed")
-
-
-def threshold_key(prefix: str, seconds: float) -> str:
-    return f"episode_{prefix}_below_{seconds:g}s"
+DEFAULT_SUM_KEYS = (
+    keys.REWARD,
+    keys.ENV_REWARD,
+    *REWARD_TERM_KEYS,
+    keys.LANE_CHANGE,
+    keys.CRASHED,
+)
 
 
 class EpisodeStatistics(Transform):
@@ -39,7 +50,9 @@ class EpisodeStatistics(Transform):
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> stats = EpisodeStatistics(sum_keys=("reward",), ttc_thresholds=(2.0,), headway_thresholds=())
+        >>> stats = EpisodeStatistics(
+        ...     sum_keys=("reward",), ttc_thresholds=(2.0,), headway_thresholds=(), step_duration=1.0
+        ... )
         >>> state = stats._reset(TensorDict(), TensorDict(time_to_collision=torch.tensor([10.0]),
         ...                                               ego_speed=torch.tensor([25.0])))
         >>> step = TensorDict(reward=torch.tensor([1.0]), time_to_collision=torch.tensor([1.0]),
@@ -52,47 +65,53 @@ class EpisodeStatistics(Transform):
     def __init__(
         self,
         sum_keys: Sequence[str] = DEFAULT_SUM_KEYS,
-        ttc_thresholds: Sequence[float] = (1.5, 3.0),
-        headway_thresholds: Sequence[float] = (1.0,),
-        step_duration: float = 1.0,
+        *,
+        ttc_thresholds: Sequence[float],
+        headway_thresholds: Sequence[float],
+        step_duration: float,
     ):
         self.sum_keys = list(sum_keys)
-        self.ttc_thresholds = [float(t) for t in ttc_thresholds]
-        self.headway_thresholds = [float(t) for t in headway_thresholds]
-        self.step_duration = float(step_duration)
-        out_keys = [f"episode_{key}" for key in self.sum_keys]
-        out_keys += ["episode_length", "episode_distance", "episode_min_ttc"]
-        out_keys += [threshold_key("ttc", t) for t in self.ttc_thresholds]
-        out_keys += [threshold_key("headway", t) for t in self.headway_thresholds]
-        in_keys = [*self.sum_keys, "time_to_collision", "time_headway", "ego_speed"]
+        self.ttc_thresholds = [
+            check_number("ttc_thresholds", t, lambda v: v > 0, "> 0") for t in ttc_thresholds
+        ]
+        self.headway_thresholds = [
+            check_number("headway_thresholds", t, lambda v: v > 0, "> 0")
+            for t in headway_thresholds
+        ]
+        self.step_duration = check_number("step_duration", step_duration, lambda v: v > 0, "> 0")
+        out_keys = [episode_sum(key) for key in self.sum_keys]
+        out_keys += [EPISODE_LENGTH, EPISODE_DISTANCE, EPISODE_MIN_TTC]
+        out_keys += [episode_ttc_below(t) for t in self.ttc_thresholds]
+        out_keys += [episode_headway_below(t) for t in self.headway_thresholds]
+        in_keys = [*self.sum_keys, keys.TIME_TO_COLLISION, keys.TIME_HEADWAY, keys.EGO_SPEED]
         super().__init__(in_keys=in_keys, out_keys=out_keys)
 
     def _increments(self, step: TensorDictBase) -> dict[str, torch.Tensor]:
-        ttc, headway = step.get("time_to_collision"), step.get("time_headway")
-        increments = {f"episode_{key}": step.get(key).float() for key in self.sum_keys}
-        increments["episode_length"] = torch.ones_like(ttc)
-        increments["episode_distance"] = step.get("ego_speed").float() * self.step_duration
+        ttc, headway = step.get(keys.TIME_TO_COLLISION), step.get(keys.TIME_HEADWAY)
+        increments = {episode_sum(key): step.get(key).float() for key in self.sum_keys}
+        increments[EPISODE_LENGTH] = torch.ones_like(ttc)
+        increments[EPISODE_DISTANCE] = step.get(keys.EGO_SPEED).float() * self.step_duration
         for t in self.ttc_thresholds:
-            increments[threshold_key("ttc", t)] = (ttc < t).float()
+            increments[episode_ttc_below(t)] = (ttc < t).float()
         for t in self.headway_thresholds:
-            increments[threshold_key("headway", t)] = (headway < t).float()
+            increments[episode_headway_below(t)] = (headway < t).float()
         return increments
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         for key, increment in self._increments(next_tensordict).items():
             previous = tensordict.get(key, None)
             next_tensordict.set(key, increment if previous is None else previous + increment)
-        ttc = next_tensordict.get("time_to_collision")
-        previous_min = tensordict.get("episode_min_ttc", ttc)
-        next_tensordict.set("episode_min_ttc", torch.minimum(previous_min, ttc))
+        ttc = next_tensordict.get(keys.TIME_TO_COLLISION)
+        previous_min = tensordict.get(EPISODE_MIN_TTC, ttc)
+        next_tensordict.set(EPISODE_MIN_TTC, torch.minimum(previous_min, ttc))
         return next_tensordict
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
-        ttc = tensordict_reset.get("time_to_collision").float()
+        ttc = tensordict_reset.get(keys.TIME_TO_COLLISION).float()
         for key in self.out_keys:
-            fresh = ttc if key == "episode_min_ttc" else torch.zeros_like(ttc)
+            fresh = ttc if key == EPISODE_MIN_TTC else torch.zeros_like(ttc)
             tensordict_reset.set(
                 key, keep_where_not_reset(key, fresh, tensordict, tensordict_reset)
             )

@@ -7,6 +7,8 @@ from tensordict import TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs.gym_like import BaseInfoDictReader
 
+from safelane.transforms.keys import CRASHED, ON_ROAD, SPEED
+
 
 class HighwayInfoReader(BaseInfoDictReader):
     """Writes highway-env's ``crashed``, ``speed`` and ``on_road`` info into the TensorDict.
@@ -27,16 +29,18 @@ class HighwayInfoReader(BaseInfoDictReader):
 
     def __call__(self, info_dict: dict, tensordict: TensorDictBase) -> TensorDictBase:
         rewards = info_dict.get("rewards", {})
-        tensordict.set("crashed", torch.tensor([bool(info_dict.get("crashed", False))]))
-        tensordict.set("speed", torch.tensor([float(info_dict.get("speed", 0.0))]))
+        tensordict.set(CRASHED, torch.tensor([bool(info_dict.get("crashed", False))]))
+        tensordict.set(SPEED, torch.tensor([float(info_dict.get("speed", 0.0))]))
         on_road = bool(rewards.get("on_road_reward", 1.0) > 0)
-        tensordict.set("on_road", torch.tensor([on_road]))
+        tensordict.set(ON_ROAD, torch.tensor([on_road]))
         return tensordict
 
     @property
     def info_spec(self) -> Composite:
         return Composite(
-            crashed=Categorical(2, shape=(1,), dtype=torch.bool),
-            speed=Unbounded(shape=(1,), dtype=torch.float32),
-            on_road=Categorical(2, shape=(1,), dtype=torch.bool),
+            {
+                CRASHED: Categorical(2, shape=(1,), dtype=torch.bool),
+                SPEED: Unbounded(shape=(1,), dtype=torch.float32),
+                ON_ROAD: Categorical(2, shape=(1,), dtype=torch.bool),
+            }
         )

@@ -1,4 +1,4 @@
-"""The network's view of the Kinematics observation: ego-centric, scaled, flat."""
+"""The network's view of the Kinematics observation: ego-centric, scaled rows (one per vehicle)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,12 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite
 from torchrl.envs import Transform
 
+from safelane.transforms.keys import OBSERVATION
 from safelane.transforms.safety_features import KINEMATICS_FEATURES, LANE_WIDTH
 
 
 class NormalizeKinematics(Transform):
-    """Scales the physical Kinematics observation to [-1, 1] and flattens it for an MLP.
+    """Scales the physical Kinematics observation to [-1, 1], one row per vehicle.
 
     Append it *after* the reward transforms: they need metres and m/s. The ego's absolute ``x``
     grows without bound along the road, so it is replaced by 0 (the other rows are already
@@ -21,6 +22,8 @@ class NormalizeKinematics(Transform):
     ``x_scale``, ``y`` by the road width, speeds by ``speed_scale``; everything is clipped to
     [-1, 1], as highway-env's own normalisation does. (TorchRL's ``ObservationNorm`` applies one
     affine map to every row and cannot drop the ego's absolute position, hence this transform.)
+    The output keeps the rows, ``(*batch, vehicles, features)``, so a network may read vehicles as
+    a set (attention) or flatten them (an MLP); ``flatten=True`` writes the flat vector instead.
 
     Examples:
         >>> import torch
@@ -28,19 +31,20 @@ class NormalizeKinematics(Transform):
         >>> observation = torch.tensor([[1.0, 1234.0, 4.0, 25.0, 0.0], [1.0, 30.0, -4.0, -5.0, 0.0]])
         >>> out = NormalizeKinematics(lanes_count=3)(TensorDict(observation=observation))
         >>> out["observation"]
-        tensor([ 1.0000,  0.0000,  0.3333,  0.6250,  0.0000,  1.0000,  0.3000, -0.3333,
-                -0.1250,  0.0000])
+        tensor([[ 1.0000,  0.0000,  0.3333,  0.6250,  0.0000],
+                [ 1.0000,  0.3000, -0.3333, -0.1250,  0.0000]])
     """
 
     def __init__(
         self,
         lanes_count: int,
         features: Sequence[str] = KINEMATICS_FEATURES,
-        in_key: str = "observation",
+        in_key: str = OBSERVATION,
         out_key: str | None = None,
         x_scale: float = 100.0,
         speed_scale: float = 40.0,
         lane_width: float = LANE_WIDTH,
+        flatten: bool = False,
     ):
         super().__init__(in_keys=[in_key], out_keys=[out_key or in_key])
         features = list(features)
@@ -55,6 +59,7 @@ class NormalizeKinematics(Transform):
                 scale[features.index(name)] = value
         self.register_buffer("scale", scale)
         self.x_index = features.index("x") if "x" in features else None
+        self.flatten = bool(flatten)
 
     def _apply_transform(self, observation: torch.Tensor) -> torch.Tensor:
         scaled = observation.float() / self.scale
@@ -63,7 +68,7 @@ class NormalizeKinematics(Transform):
             ego_x[..., 0, self.x_index] = 1
             scaled = torch.where(ego_x.bool(), torch.zeros_like(scaled), scaled)
         scaled = torch.nan_to_num(scaled, nan=0.0).clamp(-1, 1)
-        return scaled.flatten(-2)
+        return scaled.flatten(-2) if self.flatten else scaled
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
@@ -73,10 +78,11 @@ class NormalizeKinematics(Transform):
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         in_spec = observation_spec[self.in_keys[0]]
         *batch, vehicles, features = in_spec.shape
+        rows = (vehicles * features,) if self.flatten else (vehicles, features)
         observation_spec[self.out_keys[0]] = Bounded(
             -1.0,
             1.0,
-            shape=(*batch, vehicles * features),
+            shape=(*batch, *rows),
             dtype=torch.float32,
             device=in_spec.device,
         )

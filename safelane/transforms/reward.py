@@ -16,22 +16,43 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
-from safelane.transforms._common import keep_where_not_reset
-from safelane.validation import REWARD_NON_NEGATIVE, REWARD_POSITIVE, check_reward_arguments
-
-REWARD_TERM_KEYS = ("reward_progress", "reward_safety", "reward_comfort", "reward_efficiency")
-THRESHOLD_KEYS = ("ttc_threshold", "headway_threshold")
+from safelane.transforms import keys
+from safelane.transforms._common import check_number, keep_where_not_reset
+from safelane.transforms.keys import REWARD_TERM_KEYS, THRESHOLD_KEYS
 
 _FEATURE_IN_KEYS = (
-    "ego_speed",
-    "time_to_collision",
-    "time_to_collision_rear",
-    "time_headway",
-    "traffic_density",
-    "lane_boundary_violation",
-    "lane_change",
-    "speed_change",
-    "steps_since_lane_change",
+    keys.EGO_SPEED,
+    keys.TIME_TO_COLLISION,
+    keys.TIME_TO_COLLISION_REAR,
+    keys.TIME_HEADWAY,
+    keys.TRAFFIC_DENSITY,
+    keys.LANE_BOUNDARY_VIOLATION,
+    keys.LANE_CHANGE,
+    keys.SPEED_CHANGE,
+    keys.STEPS_SINCE_LANE_CHANGE,
+)
+#: Arguments that are magnitudes (>= 0; the signs are fixed by the reward) and strictly positive scales.
+_NON_NEGATIVE = (
+    "progress_weight",
+    "collision_penalty",
+    "ttc_weight",
+    "headway_weight",
+    "cut_in_weight",
+    "boundary_weight",
+    "lane_change_weight",
+    "repeat_lane_change_weight",
+    "speed_change_weight",
+    "threshold_density_gain",
+    "threshold_speed_gain",
+    "penalty_density_gain",
+)
+_POSITIVE = (
+    "ttc_threshold",
+    "headway_threshold",
+    "lane_change_window",
+    "speed_change_scale",
+    "reference_density",
+    "reference_speed",
 )
 
 
@@ -109,15 +130,21 @@ class AdaptiveSafetyReward(Transform):
         proximity_scaling: bool = True,
         reference_density: float = 15.0,
         reference_speed: float = 25.0,
-        reward_key: str = "reward",
-        env_reward_key: str | None = "env_reward",
-        crashed_key: str = "crashed",
+        reward_key: str = keys.REWARD,
+        env_reward_key: str | None = keys.ENV_REWARD,
+        crashed_key: str = keys.CRASHED,
     ):
-        check_reward_arguments(
-            {k: v for k, v in locals().items() if k in REWARD_NON_NEGATIVE + REWARD_POSITIVE}
-            | {"speed_range": speed_range}
-        )
-        low, high = (float(v) for v in speed_range)
+        arguments = locals()
+        for name in _NON_NEGATIVE:
+            check_number(name, arguments[name], lambda v: v >= 0, ">= 0")
+        for name in _POSITIVE:
+            check_number(name, arguments[name], lambda v: v > 0, "> 0")
+        low_high = list(speed_range)
+        if len(low_high) != 2 or not float(low_high[1]) > float(low_high[0]):
+            raise ValueError(
+                f"speed_range={low_high!r} is out of range: must be [low, high] with high > low"
+            )
+        low, high = (float(v) for v in low_high)
         in_keys = [reward_key, crashed_key, *_FEATURE_IN_KEYS]
         out_keys = [reward_key, *REWARD_TERM_KEYS, *THRESHOLD_KEYS]
         if env_reward_key is not None:
@@ -160,9 +187,9 @@ class AdaptiveSafetyReward(Transform):
 
     def terms(self, td: TensorDictBase) -> dict[str, torch.Tensor]:
         """The reward terms and thresholds for the features in ``td``."""
-        speed = td.get("ego_speed").float()
-        density = td.get("traffic_density").float()
-        lane_change = td.get("lane_change").float()
+        speed = td.get(keys.EGO_SPEED).float()
+        density = td.get(keys.TRAFFIC_DENSITY).float()
+        lane_change = td.get(keys.LANE_CHANGE).float()
         crashed = td.get(self.crashed_key).float()
         ttc_threshold, headway_threshold = self.thresholds(density, speed)
 
@@ -171,32 +198,33 @@ class AdaptiveSafetyReward(Transform):
 
         proximity = self.proximity_scaling
         risk = (
-            self.ttc_weight * shortfall(td.get("time_to_collision"), ttc_threshold, proximity)
-            + self.headway_weight * shortfall(td.get("time_headway"), headway_threshold, proximity)
+            self.ttc_weight * shortfall(td.get(keys.TIME_TO_COLLISION), ttc_threshold, proximity)
+            + self.headway_weight
+            * shortfall(td.get(keys.TIME_HEADWAY), headway_threshold, proximity)
             + self.cut_in_weight
             * lane_change
-            * shortfall(td.get("time_to_collision_rear"), ttc_threshold, proximity)
-            + self.boundary_weight * td.get("lane_boundary_violation").float()
+            * shortfall(td.get(keys.TIME_TO_COLLISION_REAR), ttc_threshold, proximity)
+            + self.boundary_weight * td.get(keys.LANE_BOUNDARY_VIOLATION).float()
         )
         density_scale = 1 + self.penalty_density_gain * density / self.reference_density
         safety = -self.collision_penalty * crashed - density_scale * risk
 
-        since = td.get("steps_since_lane_change").float()
+        since = td.get(keys.STEPS_SINCE_LANE_CHANGE).float()
         recency = (1 - (since - 1) / self.lane_change_window).clamp(0, 1)
         comfort = (
             -self.lane_change_weight * lane_change * (1 + self.repeat_lane_change_weight * recency)
         )
 
         efficiency = (
-            -self.speed_change_weight * td.get("speed_change").float() / self.speed_change_scale
+            -self.speed_change_weight * td.get(keys.SPEED_CHANGE).float() / self.speed_change_scale
         )
         return {
-            "reward_progress": progress,
-            "reward_safety": safety,
-            "reward_comfort": comfort,
-            "reward_efficiency": efficiency,
-            "ttc_threshold": ttc_threshold,
-            "headway_threshold": headway_threshold,
+            keys.REWARD_PROGRESS: progress,
+            keys.REWARD_SAFETY: safety,
+            keys.REWARD_COMFORT: comfort,
+            keys.REWARD_EFFICIENCY: efficiency,
+            keys.TTC_THRESHOLD: ttc_threshold,
+            keys.HEADWAY_THRESHOLD: headway_threshold,
         }
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -215,12 +243,12 @@ class AdaptiveSafetyReward(Transform):
     ) -> TensorDictBase:
         # No reward at reset, but every declared key must be there (and kept for envs not reset).
         ttc_threshold, headway_threshold = self.thresholds(
-            tensordict_reset.get("traffic_density").float(),
-            tensordict_reset.get("ego_speed").float(),
+            tensordict_reset.get(keys.TRAFFIC_DENSITY).float(),
+            tensordict_reset.get(keys.EGO_SPEED).float(),
         )
         zeros = torch.zeros_like(ttc_threshold)
         fresh = {key: zeros for key in REWARD_TERM_KEYS}
-        fresh.update(ttc_threshold=ttc_threshold, headway_threshold=headway_threshold)
+        fresh.update({keys.TTC_THRESHOLD: ttc_threshold, keys.HEADWAY_THRESHOLD: headway_threshold})
         if self.env_reward_key is not None:
             fresh[self.env_reward_key] = zeros
         for key, value in fresh.items():

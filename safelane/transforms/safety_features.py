@@ -18,7 +18,9 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import Transform
 
-from safelane.transforms._common import keep_where_not_reset
+from safelane.transforms import keys
+from safelane.transforms._common import check_number, keep_where_not_reset
+from safelane.transforms.keys import SAFETY_FEATURE_KEYS
 
 # highway-env geometry (StraightLane.DEFAULT_WIDTH, Vehicle.LENGTH, Vehicle.WIDTH)
 LANE_WIDTH = 4.0
@@ -38,22 +40,6 @@ KINEMATICS_OBSERVATION = {
     "order": "sorted",
     "clip": False,
 }
-
-SAFETY_FEATURE_KEYS = (
-    "ego_speed",
-    "ego_lane",
-    "gap_front",
-    "closing_speed_front",
-    "time_to_collision",
-    "time_to_collision_rear",
-    "time_headway",
-    "traffic_density",
-    "distance_to_road_edge",
-    "lane_boundary_violation",
-    "lane_change",
-    "speed_change",
-    "steps_since_lane_change",
-)
 
 
 def time_to_collision(
@@ -112,6 +98,10 @@ def nearest_in_lane(
     return gap, closing, found
 
 
+#: The rear TTC of every step, before it is kept only for steps with a lane change (internal).
+_REAR_ANY_STEP = "_time_to_collision_rear"
+
+
 class SafetyFeatures(Transform):
     """Writes the ego's safety features, computed from the Kinematics observation, into the TensorDict.
 
@@ -158,7 +148,7 @@ class SafetyFeatures(Transform):
     def __init__(
         self,
         lanes_count: int,
-        in_key: str = "observation",
+        in_key: str = keys.OBSERVATION,
         features: Sequence[str] = KINEMATICS_FEATURES,
         perception_range: float = 100.0,
         ttc_horizon: float = 10.0,
@@ -181,9 +171,11 @@ class SafetyFeatures(Transform):
             ("headway_horizon", headway_horizon),
             ("density_radius", density_radius),
             ("lane_width", lane_width),
+            ("vehicle_length", vehicle_length),
+            ("vehicle_width", vehicle_width),
+            ("max_steps_since_lane_change", max_steps_since_lane_change),
         ]:
-            if not value > 0:
-                raise ValueError(f"{name} must be > 0, got {value}")
+            check_number(name, value, lambda v: v > 0, "> 0")
         super().__init__(in_keys=[in_key], out_keys=list(SAFETY_FEATURE_KEYS))
         self.lanes_count = int(lanes_count)
         self.index = {name: features.index(name) for name in ("presence", "x", "y", "vx")}
@@ -234,16 +226,16 @@ class SafetyFeatures(Transform):
         to_edge = torch.minimum(to_left_edge, to_right_edge) - self.vehicle_width / 2
         lane = torch.round(ego_y / self.lane_width).clamp(0, self.lanes_count - 1).long()
         return {
-            "ego_speed": ego_speed,
-            "ego_lane": lane,
-            "gap_front": gap_front,
-            "closing_speed_front": closing_front,
-            "time_to_collision": time_to_collision(gap_front, closing_front, self.ttc_horizon),
-            "_time_to_collision_rear": time_to_collision(gap_rear, closing_rear, self.ttc_horizon),
-            "time_headway": headway,
-            "traffic_density": density,
-            "distance_to_road_edge": to_edge,
-            "lane_boundary_violation": to_edge < 0,
+            keys.EGO_SPEED: ego_speed,
+            keys.EGO_LANE: lane,
+            keys.GAP_FRONT: gap_front,
+            keys.CLOSING_SPEED_FRONT: closing_front,
+            keys.TIME_TO_COLLISION: time_to_collision(gap_front, closing_front, self.ttc_horizon),
+            _REAR_ANY_STEP: time_to_collision(gap_rear, closing_rear, self.ttc_horizon),
+            keys.TIME_HEADWAY: headway,
+            keys.TRAFFIC_DENSITY: density,
+            keys.DISTANCE_TO_ROAD_EDGE: to_edge,
+            keys.LANE_BOUNDARY_VIOLATION: to_edge < 0,
         }
 
     def _write(self, tensordict: TensorDictBase, features: dict[str, torch.Tensor]) -> None:
@@ -254,25 +246,25 @@ class SafetyFeatures(Transform):
     # -- TorchRL hooks ---------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         features = self.observation_features(next_tensordict.get(self.in_keys[0]))
-        lane, speed = features["ego_lane"], features["ego_speed"]
-        previous_lane = tensordict.get("ego_lane", lane)
-        previous_speed = tensordict.get("ego_speed", speed)
+        lane, speed = features[keys.EGO_LANE], features[keys.EGO_SPEED]
+        previous_lane = tensordict.get(keys.EGO_LANE, lane)
+        previous_speed = tensordict.get(keys.EGO_SPEED, speed)
         lane_change = lane != previous_lane
         # steps since the previous lane change, counted up to this step: 1 means back-to-back changes
         cap = self.max_steps_since_lane_change
-        previous_count = tensordict.get("steps_since_lane_change", torch.full_like(lane, cap))
-        previous_change = tensordict.get("lane_change", torch.zeros_like(lane_change))
+        previous_count = tensordict.get(keys.STEPS_SINCE_LANE_CHANGE, torch.full_like(lane, cap))
+        previous_change = tensordict.get(keys.LANE_CHANGE, torch.zeros_like(lane_change))
         count = torch.where(previous_change, torch.ones_like(lane), previous_count + 1).clamp_max(
             cap
         )
-        features["time_to_collision_rear"] = torch.where(
+        features[keys.TIME_TO_COLLISION_REAR] = torch.where(
             lane_change,
-            features.pop("_time_to_collision_rear"),
+            features.pop(_REAR_ANY_STEP),
             torch.full_like(speed, self.ttc_horizon),
         )
-        features["lane_change"] = lane_change
-        features["speed_change"] = (speed - previous_speed).abs()
-        features["steps_since_lane_change"] = count
+        features[keys.LANE_CHANGE] = lane_change
+        features[keys.SPEED_CHANGE] = (speed - previous_speed).abs()
+        features[keys.STEPS_SINCE_LANE_CHANGE] = count
         self._write(next_tensordict, features)
         return next_tensordict
 
@@ -280,17 +272,19 @@ class SafetyFeatures(Transform):
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
         features = self.observation_features(tensordict_reset.get(self.in_keys[0]))
-        features.pop("_time_to_collision_rear")
-        speed = features["ego_speed"]
-        features["time_to_collision_rear"] = torch.full_like(speed, self.ttc_horizon)
-        features["lane_change"] = torch.zeros_like(features["lane_boundary_violation"])
-        features["speed_change"] = torch.zeros_like(speed)
-        fresh_count = torch.full_like(features["ego_lane"], self.max_steps_since_lane_change)
-        features["steps_since_lane_change"] = keep_where_not_reset(
-            "steps_since_lane_change", fresh_count, tensordict, tensordict_reset
+        features.pop(_REAR_ANY_STEP)
+        speed = features[keys.EGO_SPEED]
+        features[keys.TIME_TO_COLLISION_REAR] = torch.full_like(speed, self.ttc_horizon)
+        features[keys.SPEED_CHANGE] = torch.zeros_like(speed)
+        fresh_count = torch.full_like(features[keys.EGO_LANE], self.max_steps_since_lane_change)
+        features[keys.STEPS_SINCE_LANE_CHANGE] = keep_where_not_reset(
+            keys.STEPS_SINCE_LANE_CHANGE, fresh_count, tensordict, tensordict_reset
         )
-        features["lane_change"] = keep_where_not_reset(
-            "lane_change", features["lane_change"], tensordict, tensordict_reset
+        features[keys.LANE_CHANGE] = keep_where_not_reset(
+            keys.LANE_CHANGE,
+            torch.zeros_like(features[keys.LANE_BOUNDARY_VIOLATION]),
+            tensordict,
+            tensordict_reset,
         )
         self._write(tensordict_reset, features)
         return tensordict_reset
@@ -298,7 +292,7 @@ class SafetyFeatures(Transform):
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         # Offline use (``transform(tensordict)``): the features of the observation alone.
         features = self.observation_features(next_tensordict.get(self.in_keys[0]))
-        features.pop("_time_to_collision_rear")
+        features.pop(_REAR_ANY_STEP)
         self._write(next_tensordict, features)
         return next_tensordict
 
@@ -307,13 +301,13 @@ class SafetyFeatures(Transform):
         device = observation_spec.device
         shape = (*batch, 1)
         for key in SAFETY_FEATURE_KEYS:
-            if key in ("lane_boundary_violation", "lane_change"):
+            if key in (keys.LANE_BOUNDARY_VIOLATION, keys.LANE_CHANGE):
                 spec = Categorical(2, shape=shape, dtype=torch.bool, device=device)
-            elif key == "ego_lane":
+            elif key == keys.EGO_LANE:
                 spec = Bounded(
                     0, self.lanes_count - 1, shape=shape, dtype=torch.int64, device=device
                 )
-            elif key == "steps_since_lane_change":
+            elif key == keys.STEPS_SINCE_LANE_CHANGE:
                 spec = Bounded(
                     0,
                     self.max_steps_since_lane_change,

@@ -1,0 +1,90 @@
+"""A run's logs: TorchRL's scalar logger (``logs/``) and ``episodes.csv`` (one row per training
+episode), both rewound to a checkpoint's frame when a killed run resumes."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.record.loggers import Logger, get_logger
+
+#: ``logger.kind``: TorchRL's loggers (``get_logger``), or none.
+LOGGER_KINDS = ("csv", "tensorboard", "wandb", "none")
+
+
+def write_text_atomically(path: Path, text: str) -> None:
+    """Replace ``path``'s contents so that a kill leaves either the old or the new file."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+class EpisodeLog:
+    """``episodes.csv``: one row per finished training episode (``episode``, ``frame``, metrics).
+
+    torchrl's loggers record scalar streams against a step; learning curves per block of
+    episodes (the paper's Table 1) need the episodes themselves, hence this small table.
+    """
+
+    def __init__(self, path: Path, metric_names: list[str]):
+        self.path = path
+        self.columns = ["episode", "frame", *metric_names]
+        if not path.exists():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(",".join(self.columns) + "\n")
+
+    def truncate(self, frame: int) -> None:
+        """Drop the rows written after ``frame`` (by a run killed after its last checkpoint);
+        ``frame=0`` starts the table afresh, header included."""
+        rows = self.path.read_text().splitlines()[1:] if frame > 0 else []
+        kept = [row for row in rows if int(row.split(",")[1]) <= frame]
+        write_text_atomically(
+            self.path, "".join(f"{row}\n" for row in [",".join(self.columns), *kept])
+        )
+
+    def write(self, first_episode: int, frame: int, finished: Mapping[str, torch.Tensor]) -> None:
+        names = self.columns[2:]
+        values = torch.stack([finished[name] for name in names], dim=-1).tolist()
+        with open(self.path, "a") as f:
+            for i, row in enumerate(values):
+                f.write(",".join([str(first_episode + i), str(frame), *(f"{v:.6g}" for v in row)]))
+                f.write("\n")
+
+
+class RunLogs:
+    """The scalar logger (``logger.kind``) and the episode table of one run, starting at ``frame``:
+    what was logged after it (by a run killed after its last checkpoint) is dropped first, so a
+    resumed run neither repeats nor skips rows (CSV logs; TensorBoard and W&B streams cannot be
+    rewound). ``frame=0`` starts afresh."""
+
+    def __init__(self, cfg: DictConfig, run_dir: Path, metric_names: list[str], frame: int):
+        run_dir = Path(run_dir)
+        self.episodes = EpisodeLog(run_dir / "episodes.csv", metric_names)
+        self.episodes.truncate(frame)
+        for path in (run_dir / "logs" / "scalars").rglob("*.csv"):
+            rows = path.read_text().splitlines()
+            kept = [row for row in rows if int(row.split(",")[0]) <= frame]
+            write_text_atomically(path, "".join(row + "\n" for row in kept))
+        self.logger = make_logger(cfg, run_dir)
+
+    def scalars(self, metrics: Mapping[str, float], step: int) -> None:
+        if self.logger is None:
+            return
+        for name, value in metrics.items():
+            self.logger.log_scalar(name, float(value), step=step)
+
+
+def make_logger(cfg: DictConfig, run_dir: Path) -> Logger | None:
+    kind = cfg.logger.kind
+    if kind == "none":
+        return None
+    kwargs = {}
+    if kind == "wandb":
+        kwargs["wandb_kwargs"] = {
+            "project": cfg.logger.project,
+            "config": OmegaConf.to_container(cfg),
+        }
+    return get_logger(kind, logger_name=str(run_dir), experiment_name="logs", **kwargs)

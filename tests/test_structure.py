@@ -1,0 +1,181 @@
+"""The structure: the transforms are a standalone library, each name has one owner, and a new
+Q-network or shield is one module plus one config entry."""
+
+import ast
+import sys
+
+import pytest
+import torch
+from conftest import REPO_ROOT
+from omegaconf import OmegaConf
+from tensordict import TensorDictBase
+from torchrl.data import Categorical, Composite
+from torchrl.envs import Transform
+
+from safelane import metrics
+from safelane.cli import expand_sweep, preflight
+from safelane.transforms import AdaptiveSafetyReward, EpisodeStatistics, SafetyFeatures
+from safelane.validation import OPEN_GROUPS, check_train_jobs, validate_train_config
+
+PACKAGE = REPO_ROOT / "safelane"
+LIBRARY_IMPORTS = {"torch", "tensordict", "torchrl", "numpy"}
+
+
+def imported_modules(path):
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            yield from (alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            yield node.module
+
+
+def test_transforms_import_only_torch_tensordict_torchrl_numpy():
+    modules = sorted((PACKAGE / "transforms").rglob("*.py"))
+    assert len(modules) >= 6
+    for path in modules:
+        for name in imported_modules(path):
+            top = name.split(".")[0]
+            if name.startswith("safelane.transforms") or top in sys.stdlib_module_names:
+                continue
+            assert top in LIBRARY_IMPORTS, f"{path.relative_to(REPO_ROOT)} imports {name}"
+
+
+def test_the_import_check_catches_an_app_import(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text("from safelane.validation import ConfigError\nimport hydra\n")
+    assert list(imported_modules(bad)) == ["safelane.validation", "hydra"]
+
+
+def test_private_torchrl_attributes_are_reached_in_one_module():
+    allowed = {PACKAGE / "torchrl_access.py"}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path in allowed or "sim" in path.relative_to(PACKAGE).parts:
+            continue  # safelane/sim subclasses highway-env's own classes
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Attribute) and node.attr in ("_env", "_carrier"):
+                pytest.fail(f"{path.relative_to(REPO_ROOT)}:{node.lineno} reads .{node.attr}")
+
+
+def test_transforms_check_their_own_arguments():
+    with pytest.raises(ValueError, match="ttc_weight=-1 is out of range"):
+        AdaptiveSafetyReward(ttc_weight=-1)
+    with pytest.raises(ValueError, match="speed_range"):
+        AdaptiveSafetyReward(speed_range=(30.0, 20.0))
+    with pytest.raises(ValueError, match="ttc_horizon=0"):
+        SafetyFeatures(lanes_count=3, ttc_horizon=0)
+    with pytest.raises(ValueError, match="ttc_thresholds"):
+        EpisodeStatistics(ttc_thresholds=[-1.0], headway_thresholds=[], step_duration=1.0)
+
+
+def test_config_checks_report_the_transforms_messages(compose_config):
+    from safelane.validation import ConfigError
+
+    with pytest.raises(ConfigError, match=r"^reward.ttc_weight=-1 is out of range: must be >= 0$"):
+        validate_train_config(compose_config("reward.ttc_weight=-1"))
+    with pytest.raises(ConfigError, match=r"^env.features.ttc_horizon=0"):
+        validate_train_config(compose_config("env.features.ttc_horizon=0"))
+    with pytest.raises(ConfigError, match=r"^agent.network.hidden_sizes"):
+        validate_train_config(compose_config("agent.network.hidden_sizes=[0]"))
+
+
+def run_preflight(capsys, *argv):
+    with pytest.raises(SystemExit) as exit_:
+        preflight(list(argv), "config", validate_train_config, check_train_jobs, OPEN_GROUPS)
+        raise SystemExit(0)
+    return exit_.value.code, capsys.readouterr().err.strip()
+
+
+@pytest.mark.parametrize(
+    "added, message",
+    [
+        ("+agent.foo=1", "agent.foo is not a known key: agent takes"),
+        ("+budget.frames=10", "budget.frames is not a known key"),
+        ("+sead=3", "sead is not a known key: the top level takes"),
+        ("+reward.ttc_wieght=1", "reward.ttc_wieght is not a known key: reward takes"),
+    ],
+)
+def test_a_key_added_with_plus_must_be_known(capsys, added, message):
+    code, err = run_preflight(capsys, added)
+    assert code == 2 and err.startswith("error: ") and "\n" not in err
+    assert message in err
+
+
+def test_plus_may_add_a_constructor_argument(capsys):
+    # env.features and reward hold constructor arguments: any of them may be added
+    assert run_preflight(capsys, "+env.features.lane_width=3.5") == (0, "")
+    assert run_preflight(capsys, "+reward.reward_key=reward") == (0, "")
+
+
+def test_sweeps_expand_as_hydra_does_without_a_cap():
+    assert len(expand_sweep(["seed=range(0,600)"])) == 600
+    jobs = expand_sweep(["reward=glob(*)", "seed=0,1"])
+    rewards = sorted({job[0] for job in jobs})
+    assert rewards == [
+        "reward=adaptive",
+        "reward=fixed_thresholds",
+        "reward=single_objective",
+        "reward=static",
+    ]
+    assert len(jobs) == 8
+
+
+def test_one_metric_table_names_logs_and_reports(compose_config):
+    table = metrics.episode_metrics(compose_config().metrics)
+    names = [m.name for m in table]
+    assert len(names) == len(set(names))
+    assert {"collision", "env_return", "shaped_return", "ttc_violations_1.5s"} <= set(names)
+    reported = [m.name for m in table if m.label is not None]
+    assert "return_safety" not in reported and "shaped_return" in reported
+
+
+# -- a Q-network and a shield: one module and one config entry each ---------------------------------
+class LinearQNetwork(torch.nn.Sequential):
+    """A new Q-network needs only a class taking (observation_shape, num_actions, **its keys)."""
+
+    def __init__(self, observation_shape, num_actions, bias: bool = True):
+        rows, features = observation_shape
+        super().__init__(torch.nn.Flatten(-2), torch.nn.Linear(rows * features, num_actions, bias))
+
+
+class NeverLeft(Transform):
+    """A shield: writes an action mask (here: never change to the left lane)."""
+
+    action_mask_key = "action_mask"
+
+    def __init__(self, lanes_count: int):
+        super().__init__(in_keys=[], out_keys=[self.action_mask_key])
+
+    def _mask(self, td: TensorDictBase) -> TensorDictBase:
+        return td.set(self.action_mask_key, torch.tensor([False, True, True]).expand(*td.shape, 3))
+
+    def _call(self, next_tensordict):
+        return self._mask(next_tensordict)
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._mask(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        observation_spec[self.action_mask_key] = Categorical(
+            2, shape=(*observation_spec.shape, 3), dtype=torch.bool
+        )
+        return observation_spec
+
+
+def test_a_new_network_and_a_shield_plug_in_by_config(compose_config):
+    from safelane.trainer import make_parts
+
+    cfg = compose_config("experiment=smoke", "agent.eps_start=1.0")
+    OmegaConf.set_struct(cfg, False)
+    cfg.agent.network = {"_target_": "test_structure.LinearQNetwork", "bias": False}
+    cfg.shield = {"_target_": "test_structure.NeverLeft"}
+    validate_train_config(cfg)
+    parts = make_parts(cfg)
+    assert isinstance(parts.actor.module[0].module, LinearQNetwork)
+    rollout = parts.env.rollout(30, parts.policy)  # epsilon 1: uniformly random among allowed
+    taken = rollout["action"].argmax(-1)
+    assert (taken != 0).all() and taken.unique().numel() == 2
+    greedy = parts.actor(parts.env.reset())
+    assert greedy["action"].argmax(-1).item() != 0
+    parts.env.close()
+    parts.eval_env.close()
