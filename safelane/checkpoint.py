@@ -197,6 +197,12 @@ def load_agent(path: str | Path) -> AgentFile:
         _is_state_dict(state["loss_module"]), path, "'loss_module' is not a state dict of tensors"
     )
     _check(isinstance(state["frames"], int), path, "'frames' is not an integer")
+    from safelane.validation import ConfigError, validate_agent_config
+
+    try:
+        validate_agent_config(config)
+    except ConfigError as error:
+        raise CheckpointError(f"checkpoint {path}: its config is unusable ({error})") from None
     return AgentFile(
         path=path,
         config=dict(config),

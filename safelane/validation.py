@@ -187,16 +187,40 @@ def validate_agent(cfg: Mapping[str, Any]) -> None:
     )
 
 
+def validate_shield(cfg: Mapping[str, Any]) -> None:
+    """No shield (an empty group), or a transform class (``_target_``) and its arguments."""
+    shield = dict(cfg.get("shield") or {})
+    if not shield:
+        return
+    target_class = shield.get("_target_")
+    try:
+        from hydra.utils import get_class
+
+        shield_class = get_class(target_class)
+    except Exception:
+        raise ConfigError(f"shield._target_={target_class!r} is not an importable class") from None
+    allowed = ["_target_", *arguments(shield_class, exclude=("lanes_count",))]
+    for key in shield:
+        if key not in allowed:
+            raise ConfigError(f"shield.{key} is not a known setting: must be one of {allowed}")
+
+
+def validate_agent_config(cfg: Mapping[str, Any]) -> None:
+    """The groups that build a trained agent and its env (what a checkpoint's config must hold)."""
+    validate_env(cfg)
+    validate_reward(cfg)
+    validate_metrics(cfg)
+    validate_agent(cfg)
+    validate_shield(cfg)
+    _number(cfg, "seed", lambda v: v >= 0, ">= 0", integer=True)
+
+
 def validate_train_config(cfg: Mapping[str, Any]) -> None:
     """Raises :class:`ConfigError` on the first bad value of a training config."""
     from safelane.logs import LOGGER_KINDS
     from safelane.replay import REPLAY_BUFFERS
 
-    validate_env(cfg)
-    validate_reward(cfg)
-    validate_metrics(cfg)
-    validate_agent(cfg)
-    _number(cfg, "seed", lambda v: v >= 0, ">= 0", integer=True)
+    validate_agent_config(cfg)
 
     kind = _choice(cfg, "replay.kind", REPLAY_BUFFERS)
     batch = _get(cfg, "agent.batch_size")
