@@ -26,6 +26,11 @@ TARGET_UPDATERS: dict[str, Callable[[Mapping[str, Any], DQNLoss], TargetNetUpdat
         loss, value_network_update_interval=int(cfg["hard_update_interval"])
     ),
 }
+#: The key each target updater reads, and its range: (key, ok, allowed, integer).
+TARGET_UPDATER_SETTINGS = {
+    "soft": ("tau", lambda v: 0 < v <= 1, "in (0, 1]", False),
+    "hard": ("hard_update_interval", lambda v: v >= 1, ">= 1", True),
+}
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")  # DQNLoss's loss_function
 
 

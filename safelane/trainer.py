@@ -132,6 +132,36 @@ def evaluate_greedy(
     return {name: float(np.mean(v)) for name, v in values.items()}
 
 
+def learn(parts: Parts, num_updates: int, max_grad_norm: float, frames: int) -> dict[str, float]:
+    """``num_updates`` Double-DQN steps on replayed batches, each followed by the target update,
+    the new priorities and the beta schedule; the metrics of the last step.
+
+    Raises :class:`NonFiniteError` before a non-finite step would be applied.
+    """
+    for _ in range(num_updates):
+        sample = parts.replay_buffer.sample()
+        loss, grad_norm = optimisation_step(
+            parts.loss_module, parts.optimizer, sample, max_grad_norm
+        )
+        if not torch.isfinite(loss):
+            raise NonFiniteError(f"non-finite loss ({loss.item()}) at frame {frames}")
+        if not torch.isfinite(grad_norm):
+            raise NonFiniteError(f"non-finite gradient at frame {frames}")
+        parts.target_updater.step()
+        update_priorities(parts.replay_buffer, sample)
+        if parts.beta_schedule is not None:
+            parts.beta_schedule.step()
+    with torch.no_grad():
+        q_values = parts.actor(sample.select(OBSERVATION))["chosen_action_value"]
+    if not torch.isfinite(q_values).all():
+        raise NonFiniteError(f"non-finite Q-values at frame {frames}")
+    return {
+        "train/loss": loss.item(),
+        "train/q_values": q_values.mean().item(),
+        "train/grad_norm": float(grad_norm),
+    }
+
+
 def crossed(frames: int, batch: int, interval: int) -> bool:
     """Whether the last batch of ``batch`` frames, ending at ``frames``, crossed a multiple of
     ``interval`` (stateless, so a resumed run evaluates and checkpoints where the original would)."""
@@ -144,22 +174,19 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     With ``cfg.resume`` true and a checkpoint in ``run_dir/checkpoints``, continues from it, so
     the run ends as an uninterrupted one would (:mod:`safelane.resume`).
     """
-    run_dir, budget = Path(run_dir), cfg.budget
-    total_frames, per_batch = int(budget.total_frames), int(budget.frames_per_batch)
+    run_dir, budget, greedy = Path(run_dir), cfg.budget, cfg.greedy_eval
+    total_frames, warmup = int(budget.total_frames), int(budget.init_random_frames)
     checkpoints = CheckpointManager(run_dir / "checkpoints", keep=int(cfg.checkpoint.keep))
     latest = checkpoint_to_resume(run_dir, OmegaConf.to_container(cfg, resolve=True), cfg.resume)
     seed_everything(int(cfg.seed))
     parts = make_parts(cfg)
     table, seconds_per_step = episode.episode_metrics(cfg.metrics), step_duration(cfg.env)
-    greedy = cfg.greedy_eval
     eval_seeds = [int(cfg.seed) + int(greedy.seed_offset) + i for i in range(int(greedy.episodes))]
 
     def evaluate() -> dict[str, float]:
         return evaluate_greedy(parts.eval_env, parts.actor, eval_seeds, table, seconds_per_step)
 
-    counters, state = Counters(), None
-    if latest is not None:
-        counters, state = restore(parts, checkpoints, latest)
+    counters, state = restore(parts, checkpoints, latest) if latest else (Counters(), None)
     logs = RunLogs(cfg, run_dir, [m.name for m in table], counters.frames)
     if latest is not None:
         print(f"resuming {latest} at frame {counters.frames}")
@@ -168,20 +195,18 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                 f"{latest} already holds the whole budget ({counters.frames} frames); nothing to do"
             )
             return evaluate()
-
     collector = Collector(
         parts.env,
         parts.policy,
-        frames_per_batch=per_batch,
+        frames_per_batch=int(budget.frames_per_batch),
         total_frames=total_frames - counters.frames,
-        init_random_frames=max(int(budget.init_random_frames) - counters.frames, 0),
+        init_random_frames=max(warmup - counters.frames, 0),
         auto_register_policy_transforms=False,  # the Q-network needs no InitTracker
     )
     if state is not None:
         restore_collector(parts, collector, state)
 
-    recent_returns: deque[float] = deque(maxlen=20)
-    recent_collisions: deque[float] = deque(maxlen=20)
+    recent = {name: deque(maxlen=20) for name in (episode.SHAPED_RETURN, episode.COLLISION)}
     start, start_frames, paused = time.perf_counter(), counters.frames, 0.0
     progress = tqdm.tqdm(
         total=total_frames, initial=counters.frames, unit="frame", disable=not cfg.progress_bar
@@ -191,42 +216,18 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         frames = counters.frames
         parts.replay_buffer.extend(data.reshape(-1))
         metrics: dict[str, float] = {}
-
         done = data["next", "done"].squeeze(-1)
         if done.any():
             finished = episode.compute(table, data["next"][done], seconds_per_step)
             logs.episodes.write(counters.episodes, frames, finished)
             counters.episodes += int(done.sum())
-            recent_returns.extend(finished[episode.SHAPED_RETURN].tolist())
-            recent_collisions.extend(finished[episode.COLLISION].tolist())
+            for name, values in recent.items():
+                values.extend(finished[name].tolist())
             metrics.update({f"train/{name}": v.mean().item() for name, v in finished.items()})
-
-        if frames >= int(budget.init_random_frames):
-            for _ in range(int(budget.updates_per_batch)):
-                sample = parts.replay_buffer.sample()
-                loss, grad_norm = optimisation_step(
-                    parts.loss_module, parts.optimizer, sample, float(cfg.agent.max_grad_norm)
-                )
-                if not torch.isfinite(loss):
-                    raise NonFiniteError(f"non-finite loss ({loss.item()}) at frame {frames}")
-                if not torch.isfinite(grad_norm):
-                    raise NonFiniteError(f"non-finite gradient at frame {frames}")
-                parts.target_updater.step()
-                update_priorities(parts.replay_buffer, sample)
-                if parts.beta_schedule is not None:
-                    parts.beta_schedule.step()
-                counters.updates += 1
-            with torch.no_grad():
-                q_values = parts.actor(sample.select(OBSERVATION))["chosen_action_value"]
-            if not torch.isfinite(q_values).all():
-                raise NonFiniteError(f"non-finite Q-values at frame {frames}")
-            metrics.update(
-                {
-                    "train/loss": loss.item(),
-                    "train/q_values": q_values.mean().item(),
-                    "train/grad_norm": float(grad_norm),
-                }
-            )
+        if frames >= warmup:
+            num_updates = int(budget.updates_per_batch)
+            metrics.update(learn(parts, num_updates, float(cfg.agent.max_grad_norm), frames))
+            counters.updates += num_updates
         parts.egreedy.step(data.numel())
         collector.update_policy_weights_()
 
@@ -236,25 +237,21 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         if parts.beta_schedule is not None:
             metrics["train/beta"] = float(parts.replay_buffer.sampler.beta)
         paused_from = time.perf_counter()  # evaluation and checkpoints are not counted in fps
-        if crossed(frames, data.numel(), int(greedy.interval_frames)) or frames == total_frames:
+        last = frames == total_frames
+        if crossed(frames, data.numel(), int(greedy.interval_frames)) or last:
             final = evaluate()
             metrics.update({f"greedy_eval/{name}": value for name, value in final.items()})
         logs.scalars(metrics, frames)
-        if (
-            crossed(frames, data.numel(), int(cfg.checkpoint.interval_frames))
-            or frames == total_frames
-        ):
+        if crossed(frames, data.numel(), int(cfg.checkpoint.interval_frames)) or last:
             path = checkpoints.save(
                 *capture(parts, counters, collector), frames, parts.replay_buffer
             )
         paused += time.perf_counter() - paused_from
-
         progress.update(data.numel())
         progress.set_postfix(
             fps=f"{fps:.0f}",
-            ret=f"{np.mean(recent_returns):.2f}" if recent_returns else "-",
-            collisions=f"{np.mean(recent_collisions):.2f}" if recent_collisions else "-",
             eps=f"{parts.egreedy.eps.item():.2f}",
+            **{name: f"{np.mean(v):.2f}" if v else "-" for name, v in recent.items()},
         )
     progress.close()
     collector.shutdown()

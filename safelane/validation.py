@@ -144,7 +144,12 @@ def validate_metrics(cfg: Mapping[str, Any]) -> None:
 
 
 def validate_agent(cfg: Mapping[str, Any]) -> None:
-    from safelane.agent import LOSS_FUNCTIONS, TARGET_UPDATERS, make_q_network
+    from safelane.agent import (
+        LOSS_FUNCTIONS,
+        TARGET_UPDATER_SETTINGS,
+        TARGET_UPDATERS,
+        make_q_network,
+    )
     from safelane.env import num_actions
     from safelane.transforms import KINEMATICS_FEATURES
 
@@ -154,10 +159,8 @@ def validate_agent(cfg: Mapping[str, Any]) -> None:
     _number(cfg, "agent.max_grad_norm", lambda v: v > 0, "> 0")
     _choice(cfg, "agent.loss_function", LOSS_FUNCTIONS)
     target = _choice(cfg, "agent.target_update", TARGET_UPDATERS)
-    if target == "soft":
-        _number(cfg, "agent.tau", lambda v: 0 < v <= 1, "in (0, 1]")
-    else:
-        _number(cfg, "agent.hard_update_interval", lambda v: v >= 1, ">= 1", integer=True)
+    key, ok, allowed, integer = TARGET_UPDATER_SETTINGS[target]
+    _number(cfg, f"agent.{key}", ok, allowed, integer=integer)
     eps_start = _number(cfg, "agent.eps_start", lambda v: 0 <= v <= 1, "in [0, 1]")
     _number(
         cfg, "agent.eps_end", lambda v: 0 <= v <= eps_start, f"in [0, agent.eps_start={eps_start}]"
