@@ -77,10 +77,10 @@ def make_parts(cfg: DictConfig) -> Parts:
     loss_module = make_loss(cfg.agent, actor, env.action_spec)
     replay_buffer = make_replay_buffer(cfg.replay, int(cfg.agent.batch_size))
     budget = cfg.budget
-    learning_batches = max(
-        (int(budget.total_frames) - int(budget.init_random_frames)) // int(budget.frames_per_batch),
-        1,
-    )
+    total, per_batch = int(budget.total_frames), int(budget.frames_per_batch)
+    # updates follow every batch that ends at or after the warm-up: frames = per_batch, 2 per_batch,
+    # ..., total with frames >= init_random_frames; beta reaches beta_end at the very last update
+    learning_batches = (total - max(int(budget.init_random_frames), per_batch)) // per_batch + 1
     return Parts(
         config=OmegaConf.to_container(cfg, resolve=True),
         env=env,
@@ -228,7 +228,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
             num_updates = int(budget.updates_per_batch)
             metrics.update(learn(parts, num_updates, float(cfg.agent.max_grad_norm), frames))
             counters.updates += num_updates
-        parts.egreedy.step(data.numel())
+        if frames > warmup:  # epsilon decays over the frames the policy collects, not the warm-up's
+            parts.egreedy.step(data.numel())
         collector.update_policy_weights_()
 
         fps = (frames - start_frames) / (time.perf_counter() - start - paused)

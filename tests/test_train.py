@@ -154,3 +154,33 @@ def test_parallel_launchers_run_a_sweep(tmp_path, launcher):
     assert out.returncode == 0, out.stderr
     for seed in (0, 1):
         assert (sweep_dir / "smoke" / f"seed{seed}" / "checkpoints" / "checkpoint_60.pt").is_file()
+
+
+def test_epsilon_decays_after_the_warm_up_and_beta_reaches_one_at_the_last_update(tmp_path):
+    """Epsilon stays at its start during the random warm-up and then decays linearly over
+    ``eps_decay_frames`` policy frames; beta is annealed over exactly the run's updates."""
+    run_dir = tmp_path / "run"
+    out = run_train(
+        *SMALL,
+        "budget.total_frames=200",
+        "budget.frames_per_batch=20",
+        "budget.init_random_frames=60",
+        "budget.updates_per_batch=2",
+        "agent.eps_start=1.0",
+        "agent.eps_end=0.1",
+        "agent.eps_decay_frames=100",
+        "replay.beta_start=0.4",
+        f"hydra.run.dir={run_dir}",
+    )
+    assert out.returncode == 0, out.stderr
+    logs = scalars(run_dir)
+    epsilon = dict(logs["train/epsilon"])
+    for frame, value in epsilon.items():
+        expected = 1.0 - 0.9 * min(max(frame - 60, 0), 100) / 100
+        assert value == pytest.approx(expected, abs=1e-6), frame
+    beta = dict(logs["train/beta"])  # logged after each batch's updates: 2 per batch from frame 60
+    assert sorted(beta) == list(range(20, 201, 20))
+    updates = {frame: 2 * ((frame - 60) // 20 + 1) if frame >= 60 else 0 for frame in beta}
+    for frame, value in beta.items():
+        assert value == pytest.approx(0.4 + 0.6 * updates[frame] / 16, abs=1e-5), frame
+    assert beta[180] < 0.99 and beta[200] == pytest.approx(1.0, abs=1e-5)

@@ -11,6 +11,6 @@ max_grad_norm: 10.0        # gradient-norm clipping
 target_update: soft        # soft: SoftUpdate(tau) every update; hard: HardUpdate(interval)
 tau: 0.005
 hard_update_interval: 500  # [updates], for target_update: hard
-eps_start: 1.0             # epsilon-greedy, linear decay per collected frame
+eps_start: 1.0             # epsilon-greedy, linear decay per frame the policy collects after the warm-up
 eps_end: 0.05
 eps_decay_frames: 5000
