@@ -5,6 +5,7 @@ names its class; Hydra builds it with ``observation_shape`` and ``num_actions`` 
 :func:`safelane.agent.make_q_network`). A new network is one module here plus one YAML file there.
 """
 
+from safelane.networks.attention import EgoAttentionQNetwork
 from safelane.networks.mlp import MLPQNetwork
 
-__all__ = ["MLPQNetwork"]
+__all__ = ["EgoAttentionQNetwork", "MLPQNetwork"]
