@@ -24,7 +24,7 @@ _MLP = "safelane.networks.MLPQNetwork"
 
 def convert_config(old: dict) -> dict:
     """A 0.1 config in today's layout: ``eval`` -> ``greedy_eval``, ``agent.hidden_sizes`` ->
-    ``agent.network``, and no shield."""
+    ``agent.network``, no shield, and the constant target speed it was trained with."""
     config = copy.deepcopy(old)
     if "eval" in config and "greedy_eval" not in config:
         config["greedy_eval"] = config.pop("eval")
@@ -32,6 +32,7 @@ def convert_config(old: dict) -> dict:
     if "network" not in agent:
         agent["network"] = {"_target_": _MLP, "hidden_sizes": list(agent.pop("hidden_sizes"))}
     config.setdefault("shield", {})
+    config["env"].setdefault("longitudinal", "fixed")  # 0.1 agents held a constant target speed
     return config
 
 

@@ -10,7 +10,7 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless pygame, before hig
 
 import highway_env  # noqa: E402, F401  (registers highway-v0 and highway-fast-v0)
 from hydra.utils import instantiate  # noqa: E402
-from torchrl.envs import Compose, EnvBase, GymEnv, GymWrapper, TransformedEnv  # noqa: E402
+from torchrl.envs import Compose, EnvBase, GymWrapper, TransformedEnv  # noqa: E402
 
 from safelane.sim import make_highway  # noqa: E402
 from safelane.transforms import (  # noqa: E402
@@ -41,6 +41,21 @@ def num_actions(actions: str) -> int:
         DiscreteMetaAction.ACTIONS_LAT if actions == "lateral" else DiscreteMetaAction.ACTIONS_ALL
     )
     return len(table)
+
+
+#: ``env.longitudinal``: who drives the ego's speed. ``idm``: IDM (highway-env's traffic model)
+#: towards ``env.idm_target_speed``, the agent deciding lanes only (lateral actions); ``fixed``: the
+#: paper's constant target speed (``lateral``) or the agent's FASTER/SLOWER (``meta``); ``auto``:
+#: ``idm`` with lateral actions, ``fixed`` with meta actions.
+LONGITUDINAL = ("auto", "idm", "fixed")
+
+
+def longitudinal(env_cfg: Mapping[str, Any]) -> str:
+    """``idm`` or ``fixed``, with ``auto`` resolved by the action set."""
+    mode = env_cfg.get("longitudinal", "fixed")
+    if mode == "auto":
+        return "idm" if env_cfg["actions"] == "lateral" else "fixed"
+    return mode
 
 
 #: ``env.features`` keys are SafetyFeatures' arguments, except these, which the env sets.
@@ -74,10 +89,14 @@ def make_base_env(env_cfg: Mapping[str, Any], device: str = "cpu") -> EnvBase:
     bit-identical to stock highway-env (:mod:`safelane.sim`); ``env.fast_sim=false`` is the stock one.
     """
     config = highway_config(env_cfg)
-    if env_cfg.get("fast_sim", False):
-        env = GymWrapper(make_highway(env_cfg["id"], config=config, fast_sim=True), device=device)
-    else:
-        env = GymEnv(env_cfg["id"], config=config, device=device)
+    idm_speed = float(env_cfg["idm_target_speed"]) if longitudinal(env_cfg) == "idm" else None
+    gym_env = make_highway(
+        env_cfg["id"],
+        config=config,
+        fast_sim=bool(env_cfg.get("fast_sim", False)),
+        idm_target_speed=idm_speed,
+    )
+    env = GymWrapper(gym_env, device=device)
     return env.set_info_dict_reader(HighwayInfoReader())
 
 

@@ -87,13 +87,22 @@ OPEN_GROUPS = {"reward": reward_settings, "env.features": feature_settings}
 
 
 def validate_env(cfg: Mapping[str, Any]) -> None:
-    from safelane.env import ACTION_SETS, ENV_IDS
+    from safelane.env import ACTION_SETS, ENV_IDS, LONGITUDINAL
     from safelane.transforms import SafetyFeatures
 
     _choice(cfg, "env.id", ENV_IDS)
-    _choice(cfg, "env.actions", ACTION_SETS)
+    actions = _choice(cfg, "env.actions", ACTION_SETS)
+    if _choice(cfg, "env.longitudinal", LONGITUDINAL) == "idm":
+        if actions != "lateral":
+            raise ConfigError(
+                f"env.longitudinal=idm needs env.actions=lateral (with {actions} actions the agent "
+                "drives its own speed): use env.longitudinal=fixed or auto"
+            )
+        _number(cfg, "env.idm_target_speed", lambda v: v > 0, "> 0 (m/s)")
     _choice(cfg, "env.fast_sim", (True, False))
     lanes = _number(cfg, "env.lanes_count", lambda v: v >= 1, ">= 1", integer=True)
+    if _get(cfg, "env.longitudinal") == "auto" and actions == "lateral":
+        _number(cfg, "env.idm_target_speed", lambda v: v > 0, "> 0 (m/s)")
     _number(cfg, "env.vehicles_count", lambda v: v >= 0, ">= 0", integer=True)
     _number(cfg, "env.vehicles_density", lambda v: v > 0, "> 0")
     _number(cfg, "env.duration", lambda v: v >= 1, ">= 1 (seconds)", integer=True)

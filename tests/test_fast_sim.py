@@ -31,6 +31,7 @@ from highway_env.vehicle.controller import MDPVehicle
 
 import safelane.sim
 from safelane.sim import FAST_SIM_VERIFIED_VERSIONS, _exact, fast_sim_exact, make_highway
+from safelane.sim.idm_ego import FastLaneDecisionIDMVehicle, LaneDecisionIDMVehicle
 from safelane.sim.road import FastRoad
 from safelane.sim.vehicles import FastIDMVehicle, FastMDPVehicle
 
@@ -72,16 +73,18 @@ def compare(
     seed: int,
     steps: int,
     extra_steps_after_done: int = 1000,
+    idm_target_speed: float | None = None,
 ) -> dict:
     """Step stock and fast envs in lockstep; return a few counters for sanity checks."""
-    stock = make_highway(env_id, config, fast_sim=False)
-    fast = make_highway(env_id, config, fast_sim=True)
+    stock = make_highway(env_id, config, fast_sim=False, idm_target_speed=idm_target_speed)
+    fast = make_highway(env_id, config, fast_sim=True, idm_target_speed=idm_target_speed)
     assert type(fast.unwrapped) is not type(stock.unwrapped)
     # the accelerated classes are really in use (also after every reset)
     fast.reset(seed=seed)
     assert type(fast.unwrapped.road) is FastRoad
+    ego_class = FastMDPVehicle if idm_target_speed is None else FastLaneDecisionIDMVehicle
     if config is None or "other_vehicles_type" not in config:
-        assert {type(v) for v in fast.unwrapped.road.vehicles} == {FastIDMVehicle, FastMDPVehicle}
+        assert {type(v) for v in fast.unwrapped.road.vehicles} == {FastIDMVehicle, ego_class}
     assert fast.unwrapped.config == stock.unwrapped.config
     assert fast.action_space == stock.action_space
     assert fast.observation_space == stock.observation_space
@@ -165,6 +168,48 @@ def test_highway_v0_lateral_actions(seed):
 def test_highway_fast_v0(seed):
     actions = LATERAL if seed % 2 else {"type": "DiscreteMetaAction"}
     compare("highway-fast-v0", {"action": actions}, seed, steps=31)  # full 30 s episodes
+
+
+@pytest.mark.parametrize(
+    "env_id, config, seed",
+    [
+        ("highway-v0", {"duration": 10, "action": LATERAL}, 5),
+        ("highway-fast-v0", {"action": LATERAL}, 6),
+        ("highway-fast-v0", {"action": LATERAL, "vehicles_density": 2.5, "lanes_count": 2}, 7),
+    ],
+)
+def test_idm_longitudinal_ego(env_id, config, seed):
+    """env.longitudinal=idm: the IDM ego deciding lanes by the agent's actions, stock vs fast."""
+    counters = compare(env_id, config, seed, steps=31, idm_target_speed=30.0)
+    assert counters["steps"] > 5
+
+
+def test_idm_ego_brakes_and_changes_lanes_on_command():
+    """The IDM ego slows down behind slower traffic (the fixed-speed ego cannot) and takes the
+    agent's lane changes."""
+    config = {"action": LATERAL, "vehicles_density": 2.0, "vehicles_count": 30}
+    env = make_highway("highway-fast-v0", config, fast_sim=True, idm_target_speed=30.0)
+    env.reset(seed=11)
+    ego = env.unwrapped.vehicle
+    assert type(ego) is FastLaneDecisionIDMVehicle and ego.enable_lane_change is False
+    speeds, lanes = [], [ego.lane_index[2]]
+    for t in range(20):
+        action = 1  # keep lane, except one lane change at t = 3, towards a lane that exists
+        if t == 3:
+            action = 0 if lanes[-1] > 0 else 2
+        _, _, terminated, truncated, info = env.step(action)
+        speeds.append(info["speed"])
+        lanes.append(env.unwrapped.vehicle.lane_index[2])
+        if terminated or truncated:
+            break
+    assert min(speeds) < 24.0 or max(speeds) > 26.0  # not held at the 25 m/s target of MDPVehicle
+    assert lanes[:4] == [lanes[0]] * 4, "keep lane keeps the lane"
+    assert abs(lanes[4] - lanes[3]) == 1, "the lane change command was taken"
+    env.close()
+    stock = make_highway("highway-fast-v0", config, fast_sim=False, idm_target_speed=30.0)
+    stock.reset(seed=11)
+    assert type(stock.unwrapped.vehicle) is LaneDecisionIDMVehicle
+    stock.close()
 
 
 def test_dense_traffic_with_crashes():

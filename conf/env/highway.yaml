@@ -7,6 +7,10 @@ duration: 40            # [s]
 policy_frequency: 1     # [Hz] decisions per second
 simulation_frequency: 15  # [Hz]
 actions: lateral        # lateral: 3 actions (left, keep lane, right); meta: highway-env's 5 meta-actions
+longitudinal: auto      # the ego's speed: idm (IDM brakes for leaders; the agent decides lanes), fixed
+                        # (the paper's constant target speed; meta: the agent's FASTER/SLOWER);
+                        # auto: idm with lateral actions, fixed with meta
+idm_target_speed: 30.0  # [m/s] IDM's desired speed, with longitudinal idm
 fast_sim: true          # SafeLane's accelerated simulation, bit-identical to highway-env's (false: stock)
 observation_vehicles: 10  # rows of the Kinematics observation (ego first)
 features:               # SafetyFeatures arguments

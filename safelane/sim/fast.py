@@ -91,6 +91,7 @@ def make_highway(
     config: dict | None = None,
     fast_sim: bool = True,
     render_mode: str | None = None,
+    idm_target_speed: float | None = None,
 ) -> gym.Env:
     """Create ``highway-v0`` or ``highway-fast-v0``, optionally with the fast simulation backend.
 
@@ -102,8 +103,19 @@ def make_highway(
         highway-env version is not in :data:`FAST_SIM_VERIFIED_VERSIONS`, a warning is emitted and
         the stock environment is returned.
     :param render_mode: forwarded to the environment.
+    :param idm_target_speed: if given, the ego drives its speed with IDM towards this desired
+        speed while the (lateral) actions decide its lanes (:class:`~safelane.sim.idm_ego.IDMLongitudinal`).
     :return: a gymnasium environment (wrapped by ``gymnasium.make`` like the stock one).
     """
+    env = _make_highway(env_id, config, fast_sim, render_mode)
+    if idm_target_speed is not None:
+        from safelane.sim.idm_ego import IDMLongitudinal
+
+        env = IDMLongitudinal(env, idm_target_speed)
+    return env
+
+
+def _make_highway(env_id: str, config, fast_sim: bool, render_mode) -> gym.Env:
     if env_id not in _FAST_ENV_CLASSES:
         raise ValueError(
             f"make_highway: unsupported env id {env_id!r}; expected one of {sorted(_FAST_ENV_CLASSES)}"

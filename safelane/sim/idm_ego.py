@@ -1,0 +1,88 @@
+"""The ego drives its speed with IDM while the agent decides its lanes (``env.longitudinal: idm``).
+
+A production lane-change module sits on top of a longitudinal controller. With the paper's three
+lateral actions, highway-env's ego (an ``MDPVehicle``) holds a constant target speed and cannot
+brake for a slower or stopped leader. Here the ego is an :class:`IDMVehicle` (the model highway-env's
+own traffic drives with: IDM acceleration towards ``target_speed``, braking for the leader in its
+lane and, during a lane change, in its target lane) whose lane changes come from the agent's actions
+instead of MOBIL.
+
+:class:`IDMLongitudinal` swaps the ego for such a vehicle after every reset, at the same dynamical
+state, consuming no random numbers, so that the stock and the fast simulation stay bit-identical
+(the fast one uses :class:`FastLaneDecisionIDMVehicle`, built on the exact
+:class:`~safelane.sim.vehicles.FastIDMVehicle`).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from highway_env.vehicle.behavior import IDMVehicle
+
+from safelane.sim.road import register_index_safe_type
+from safelane.sim.vehicles import FastIDMVehicle, FastMDPVehicle
+
+__all__ = ["FastLaneDecisionIDMVehicle", "IDMLongitudinal", "LaneDecisionIDMVehicle"]
+
+
+class _LaneDecisionMixin:
+    """``act("LANE_LEFT" | "IDLE" | "LANE_RIGHT")`` sets the target lane exactly as highway-env's
+    ``ControlledVehicle.act`` does; the IDM vehicle's own ``act`` then steers and accelerates
+    (MOBIL is off: ``enable_lane_change = False``)."""
+
+    def act(self, action: dict | str = None):
+        if isinstance(action, str) and not self.crashed:
+            self.follow_road()
+            if action in ("LANE_LEFT", "LANE_RIGHT"):
+                _from, _to, _id = self.target_lane_index
+                step = 1 if action == "LANE_RIGHT" else -1
+                last = len(self.road.network.graph[_from][_to]) - 1
+                target_lane_index = (_from, _to, np.clip(_id + step, 0, last))
+                if self.road.network.get_lane(target_lane_index).is_reachable_from(self.position):
+                    self.target_lane_index = target_lane_index
+        super().act()
+
+
+class LaneDecisionIDMVehicle(_LaneDecisionMixin, IDMVehicle):
+    """An IDM ego whose lane changes are the agent's (stock highway-env code paths)."""
+
+
+class FastLaneDecisionIDMVehicle(_LaneDecisionMixin, FastIDMVehicle):
+    """The same on the fast simulation's exact IDM paths."""
+
+
+register_index_safe_type(FastLaneDecisionIDMVehicle)  # act() moves nothing, edits no vehicle list
+
+
+class IDMLongitudinal(gym.Wrapper):
+    """After each reset, the ego becomes an IDM vehicle with desired speed ``target_speed`` that
+    takes the lateral meta-actions (0 = left, 1 = keep lane, 2 = right) as lane decisions.
+
+    Examples:
+        >>> import gymnasium as gym
+        >>> import highway_env  # noqa: F401
+        >>> config = {"action": {"type": "DiscreteMetaAction", "longitudinal": False}}
+        >>> env = IDMLongitudinal(gym.make("highway-fast-v0", config=config), target_speed=30.0)
+        >>> _ = env.reset(seed=0)
+        >>> type(env.unwrapped.vehicle).__name__
+        'LaneDecisionIDMVehicle'
+    """
+
+    def __init__(self, env: gym.Env, target_speed: float):
+        super().__init__(env)
+        if not target_speed > 0:
+            raise ValueError(f"target_speed={target_speed!r} is out of range: must be > 0")
+        self.target_speed = float(target_speed)
+
+    def reset(self, **kwargs):
+        observation, info = self.env.reset(**kwargs)
+        highway = self.env.unwrapped
+        ego = highway.vehicle
+        cls = FastLaneDecisionIDMVehicle if type(ego) is FastMDPVehicle else LaneDecisionIDMVehicle
+        idm_ego = cls.create_from(ego)
+        idm_ego.enable_lane_change = False
+        idm_ego.target_speed = self.target_speed
+        vehicles = highway.road.vehicles
+        vehicles[vehicles.index(ego)] = idm_ego
+        highway.controlled_vehicles[highway.controlled_vehicles.index(ego)] = idm_ego
+        return observation, info
