@@ -225,6 +225,8 @@ BAD_INPUTS = [
     ("replay.kind=lifo", "replay.kind"),
     ("budget.updates_per_batch=0", "budget.updates_per_batch"),
     ("+env.features.lane_width=0", "env.features.lane_width"),
+    ("env.longitudinal=warp", "env.longitudinal"),
+    ("env.idm_target_speed=0", "env.idm_target_speed"),
 ]
 
 

@@ -79,6 +79,14 @@ def test_config_checks_report_the_transforms_messages(compose_config):
         validate_train_config(compose_config("agent.network.hidden_sizes=[0]"))
 
 
+def test_idm_longitudinal_needs_lateral_actions(compose_config):
+    from safelane.validation import ConfigError
+
+    with pytest.raises(ConfigError, match="env.longitudinal=idm needs env.actions=lateral"):
+        validate_train_config(compose_config("env.actions=meta", "env.longitudinal=idm"))
+    validate_train_config(compose_config("env.actions=meta"))  # auto: the meta actions' own speed
+
+
 def run_preflight(capsys, *argv):
     with pytest.raises(SystemExit) as exit_:
         preflight(list(argv), "config", validate_train_config, check_train_jobs, OPEN_GROUPS)
