@@ -16,6 +16,9 @@ defaults:
 experiment_name: full  # set by the experiment presets; names runs and reports
 seed: 0
 progress_bar: true
+threads: 1            # torch's intra-op threads for this job, set before torch works: the env step is
+                      # single-threaded and a 256x256 MLP on a batch of 64 gains little from more, while
+                      # two jobs with default threads on 2 cores slow each other ~10x (0: torch's default)
 resume: true          # rerun in the same run directory (hydra.run.dir=...) to continue from its last checkpoint
 
 greedy_eval:            # greedy episodes during and after training (evaluate.py is the real test)

@@ -174,6 +174,8 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     With ``cfg.resume`` true and a checkpoint in ``run_dir/checkpoints``, continues from it, so
     the run ends as an uninterrupted one would (:mod:`safelane.resume`).
     """
+    if int(cfg.threads) > 0:  # before any torch work
+        torch.set_num_threads(int(cfg.threads))
     run_dir, budget, greedy = Path(run_dir), cfg.budget, cfg.greedy_eval
     total_frames, warmup = int(budget.total_frames), int(budget.init_random_frames)
     checkpoints = CheckpointManager(run_dir / "checkpoints", keep=int(cfg.checkpoint.keep))

@@ -274,6 +274,7 @@ def validate_train_config(cfg: Mapping[str, Any]) -> None:
     _number(cfg, "greedy_eval.seed_offset", lambda v: v >= 1, ">= 1", integer=True)
     _number(cfg, "checkpoint.interval_frames", lambda v: v >= 1, ">= 1", integer=True)
     _number(cfg, "checkpoint.keep", lambda v: v >= 1, ">= 1", integer=True)
+    _number(cfg, "threads", lambda v: v >= 0, ">= 0 (0: torch's default)", integer=True)
     _choice(cfg, "logger.kind", LOGGER_KINDS)
 
 
