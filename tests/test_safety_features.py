@@ -58,6 +58,18 @@ def test_same_position_and_standstill_are_finite():
     assert time_headway(torch.tensor([3.0]), torch.tensor([0.0]), 10.0).item() == 10.0
 
 
+def test_an_overlapping_leader_is_a_ttc_and_headway_of_zero():
+    # a leader 3 m ahead centre to centre (the 5 m bodies overlap), faster than the ego
+    f = features_of(kinematics(ego=(0.0, 4.0, 25.0), others=[(3.0, 0.0, 5.0)]))
+    assert f["gap_front"].item() == 0.0
+    assert f["time_to_collision"].item() == 0.0
+    assert f["time_headway"].item() == 0.0
+    gap, zeros = torch.tensor([0.0, -1.0, 0.0]), torch.zeros(3)
+    assert time_to_collision(gap, torch.tensor([-5.0, 0.0, 3.0]), 10.0).tolist() == [0.0] * 3
+    assert time_headway(gap, torch.tensor([25.0, 0.0, 0.0]), 10.0).tolist() == [0.0] * 3
+    assert time_to_collision(zeros + 1.0, -zeros, 10.0).tolist() == [10.0] * 3  # not closing
+
+
 def test_traffic_density_counts_vehicles_within_radius_per_km_and_lane():
     others = [(10.0, 0.0, 0.0), (-30.0, 4.0, 0.0), (45.0, -4.0, 0.0), (70.0, 0.0, 0.0)]
     f = features_of(kinematics(ego=(0.0, 4.0, 25.0), others=others), lanes=3, density_radius=50.0)
@@ -140,3 +152,72 @@ def test_rejects_bad_arguments():
     with pytest.raises(ValueError, match="features"):
         SafetyFeatures(lanes_count=3, features=("presence", "x", "y"))
     assert math.isfinite(SafetyFeatures(lanes_count=3).ttc_horizon)
+
+
+# -- lane membership: a vehicle counts for every lane its body overlaps ---------------------------
+@pytest.mark.parametrize("offset, ttc", [(1.9, 0.5), (2.5, 0.5), (3.0, 0.5), (3.1, 10.0)])
+def test_a_car_straddling_lanes_counts_for_every_lane_its_body_overlaps(offset, ttc):
+    # ego centred in lane 1; a car 10 m ahead closing at 10 m/s, `offset` metres to the side: its
+    # 2 m wide body overlaps the ego's 4 m lane up to an offset of 2 + 1 m (highway-env's margin)
+    for side in (1, -1):
+        obs = kinematics(ego=(0.0, 4.0, 25.0), others=[(10.0, side * offset, -10.0)])
+        assert features_of(obs)["time_to_collision"].item() == pytest.approx(ttc)
+
+
+def test_an_ego_between_lanes_sees_the_leaders_of_both():
+    # ego at y = 2, straddling lanes 0 and 1: a slow car centred in either lane is its leader
+    for lane_y in (0.0, 4.0):
+        obs = kinematics(ego=(0.0, 2.0, 25.0), others=[(25.0, lane_y - 2.0, -10.0)])
+        assert features_of(obs)["time_to_collision"].item() == pytest.approx(2.0)
+    # a car centred two lanes away does not count
+    far = kinematics(ego=(0.0, 2.0, 25.0), others=[(25.0, 6.0, -10.0)])
+    assert features_of(far)["time_to_collision"].item() == 10.0
+
+
+def test_an_ego_moving_sideways_sees_the_lane_it_is_moving_into():
+    # ego 0.5 m from its lane centre (its body still within lane 1), moving left at 3 m/s: the
+    # slow car centred in lane 0 counts; without the lateral speed it would not
+    car = (25.0, -3.5, -10.0)
+    moving = torch.tensor([[1.0, 0.0, 3.5, 25.0, -3.0], [1.0, *car, 0.0]])
+    keeping = torch.tensor([[1.0, 0.0, 3.5, 25.0, 0.0], [1.0, *car, 0.0]])
+    assert features_of(moving)["time_to_collision"].item() == pytest.approx(2.0)
+    assert features_of(keeping)["time_to_collision"].item() == 10.0
+    assert features_of(moving, lateral_lookahead=0.0)["time_to_collision"].item() == 10.0
+
+
+def test_ttc_is_the_smallest_over_the_lanes_leaders_and_headway_the_nearest():
+    # ego straddling lanes 0 and 1: lane 1's leader is near but faster, lane 0's is far and slow
+    obs = kinematics(ego=(0.0, 2.0, 25.0), others=[(15.0, 2.0, 3.0), (45.0, -2.0, -10.0)])
+    f = features_of(obs)
+    assert f["time_to_collision"].item() == pytest.approx(40.0 / 10.0)
+    assert f["gap_front"].item() == pytest.approx(40.0)  # the leader the TTC is about
+    assert f["closing_speed_front"].item() == pytest.approx(10.0)
+    assert f["time_headway"].item() == pytest.approx(10.0 / 25.0)  # to the nearest leader
+
+
+def test_a_car_alongside_in_a_lane_that_matters_is_a_gap_of_zero():
+    # a car 2 m behind the ego's centre (bodies overlap along the road) straddling into its lane
+    obs = kinematics(ego=(0.0, 4.0, 25.0), others=[(-2.0, 2.8, 5.0)])
+    f = features_of(obs)
+    assert f["gap_front"].item() == 0.0
+    assert f["time_to_collision"].item() == 0.0
+    # in the next lane's centre it is not in the ego's lane
+    beside = features_of(kinematics(ego=(0.0, 4.0, 25.0), others=[(-2.0, 4.0, 5.0)]))
+    assert beside["time_to_collision"].item() == 10.0
+
+
+@pytest.mark.parametrize("lanes", [3, 4])
+def test_leader_agrees_with_highway_env_live(lanes):
+    """Real highway-fast-v0 episodes, random and MOBIL actions: wherever highway-env's leader in
+    the ego's lane or target lane (``Road.neighbour_vehicles``) is closer than 2 s, so is
+    SafeLane's TTC."""
+    import sys
+
+    from conftest import REPO_ROOT
+
+    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
+    from check_lane_membership import check
+
+    counts = check(lanes, steps=300, seed=lanes)
+    assert counts.highway_short >= 20, "the episodes must hold close leaders to check"
+    assert counts.missed == 0, counts.missed_examples

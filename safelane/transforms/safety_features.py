@@ -26,6 +26,8 @@ from safelane.transforms.keys import SAFETY_FEATURE_KEYS
 LANE_WIDTH = 4.0
 VEHICLE_LENGTH = 5.0
 VEHICLE_WIDTH = 2.0
+#: highway-env's lane controller: lateral speed command = -lateral error / TAU_LATERAL (s)
+LATERAL_LOOKAHEAD = 0.6
 
 KINEMATICS_FEATURES = ("presence", "x", "y", "vx", "vy")
 
@@ -47,43 +49,69 @@ def time_to_collision(
 ) -> torch.Tensor:
     """Seconds until the gap closes at the current closing speed, capped at ``horizon``.
 
-    A zero or negative closing speed means the gap is not shrinking: the TTC is the horizon.
+    A gap of zero or less (the bodies touch or overlap) is a TTC of 0, whatever the speeds; a
+    zero or negative closing speed means a positive gap is not shrinking: the TTC is the horizon.
     """
     closing = closing_speed > 0
     ttc = gap.clamp_min(0) / torch.where(closing, closing_speed, torch.ones_like(closing_speed))
-    return torch.where(closing, ttc, torch.full_like(gap, horizon)).clamp(0, horizon)
+    ttc = torch.where(closing, ttc, torch.full_like(gap, horizon))
+    return torch.where(gap <= 0, torch.zeros_like(gap), ttc).clamp(0, horizon)
 
 
 def time_headway(gap: torch.Tensor, speed: torch.Tensor, horizon: float) -> torch.Tensor:
-    """Seconds the ego needs to cover the gap to its leader at its own speed, capped at ``horizon``."""
+    """Seconds the ego needs to cover the gap to its leader at its own speed, capped at ``horizon``.
+
+    A gap of zero or less is a headway of 0; a positive gap at standstill is the horizon.
+    """
     moving = speed > 0
     headway = gap.clamp_min(0) / torch.where(moving, speed, torch.ones_like(speed))
-    return torch.where(moving, headway, torch.full_like(gap, horizon)).clamp(0, horizon)
+    headway = torch.where(moving, headway, torch.full_like(gap, horizon))
+    return torch.where(gap <= 0, torch.zeros_like(gap), headway).clamp(0, horizon)
 
 
-def nearest_in_lane(
-    others: torch.Tensor,
-    present: torch.Tensor,
-    ahead: bool,
+def lanes_overlapped(
+    low: torch.Tensor,
+    high: torch.Tensor,
+    lanes_count: int,
     lane_width: float,
+    vehicle_width: float,
+) -> torch.Tensor:
+    """Which lanes a vehicle's body overlaps while its centre's lateral position spans [low, high].
+
+    Lane ``k``'s centre is at ``y = k * lane_width`` (highway-env's straight road). The body of a
+    vehicle ``vehicle_width`` wide overlaps lane ``k`` when its centre is within
+    ``lane_width / 2 + vehicle_width / 2`` of the lane centre; with highway-env's 2 m wide
+    vehicles this is the 1 m margin ``Road.neighbour_vehicles`` uses (``on_lane(margin=1)``).
+    Returns a bool tensor shaped ``(*low.shape, lanes_count)``.
+    """
+    centres = torch.arange(lanes_count, dtype=low.dtype, device=low.device) * lane_width
+    reach = lane_width / 2 + vehicle_width / 2
+    return (low.unsqueeze(-1) - reach <= centres) & (centres <= high.unsqueeze(-1) + reach)
+
+
+def lane_leaders(
+    dx: torch.Tensor,
+    dvx: torch.Tensor,
+    in_lane: torch.Tensor,
+    ahead: bool,
     vehicle_length: float,
     perception_range: float,
-    x_index: int,
-    y_index: int,
-    vx_index: int,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Gap (bumper to bumper), closing speed and presence of the nearest vehicle ahead/behind the ego.
+    """Gap (bumper to bumper), closing speed and presence of the nearest vehicle ahead of or
+    behind the ego in each lane, shaped ``(*batch, lanes)``.
 
-    ``others`` holds the other vehicles' rows relative to the ego, shaped ``(*batch, vehicles, features)``.
-    Closing speed is positive when the gap is shrinking. With no such vehicle, the gap is
-    ``perception_range``, the closing speed 0 and ``found`` False.
+    ``dx`` and ``dvx`` are the other vehicles' offsets and speeds relative to the ego, shaped
+    ``(*batch, vehicles)``; ``in_lane`` (``(*batch, vehicles, lanes)``) marks the vehicles to
+    consider in each lane. Ahead means not wholly behind the ego (``dx > -vehicle_length``): in
+    front of it (``dx >= 0``, as highway-env's ``Road.neighbour_vehicles`` finds the leader) or
+    alongside it; behind means ``dx < 0``. The gap is 0 when the bodies overlap along the road.
+    Closing speed is positive when the gap is shrinking. In a lane without such a vehicle, the gap
+    is ``perception_range``, the closing speed 0 and ``found`` False.
     """
-    dx, dy, dvx = others[..., x_index], others[..., y_index], others[..., vx_index]
-    in_lane = present & (dy.abs() < lane_width / 2)
-    side = dx > 0 if ahead else dx < 0
-    candidate = in_lane & side
-    distance = torch.where(candidate, dx.abs(), torch.full_like(dx, float("inf")))
-    nearest_distance, nearest = distance.min(dim=-1, keepdim=True)
+    side = dx > -vehicle_length if ahead else dx < 0
+    candidate = in_lane & side.unsqueeze(-1)
+    distance = torch.where(candidate, dx.abs().unsqueeze(-1), float("inf"))
+    nearest_distance, nearest = distance.min(dim=-2)
     found = torch.isfinite(nearest_distance)
     gap = torch.where(
         found,
@@ -98,6 +126,21 @@ def nearest_in_lane(
     return gap, closing, found
 
 
+def most_urgent(
+    gap: torch.Tensor, closing: torch.Tensor, found: torch.Tensor, horizon: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Of the per-lane neighbours of :func:`lane_leaders`, the one with the smallest
+    time-to-collision (the nearer on a tie): its gap, closing speed and TTC, and whether any lane
+    has a neighbour, each ``(*batch, 1)``."""
+    ttc = time_to_collision(gap, closing, horizon)
+    ttc = torch.where(found, ttc, torch.full_like(ttc, horizon))
+    smallest = ttc.min(dim=-1, keepdim=True).values
+    lane = torch.where(ttc == smallest, gap, torch.full_like(gap, float("inf"))).argmin(
+        dim=-1, keepdim=True
+    )
+    return gap.gather(-1, lane), closing.gather(-1, lane), smallest, found.any(-1, keepdim=True)
+
+
 #: The rear TTC of every step, before it is kept only for steps with a lane change (internal).
 _REAR_ANY_STEP = "_time_to_collision_rear"
 
@@ -107,11 +150,13 @@ class SafetyFeatures(Transform):
 
     Keys written (each shaped ``(*batch, 1)``, declared in the observation spec):
 
-    - ``ego_speed``: forward speed (m/s); ``ego_lane``: lane index from the lateral position;
-    - ``gap_front`` (m) and ``closing_speed_front`` (m/s, > 0 when closing) to the leader in the ego lane;
-    - ``time_to_collision`` with that leader and ``time_to_collision_rear`` with the follower in the
-      lane the ego has just entered (the horizon when no lane change happened this step) (s);
-    - ``time_headway``: gap to the leader over the ego's speed (s);
+    - ``ego_speed``: forward speed (m/s); ``ego_lane``: the lane whose centre is nearest the ego;
+    - ``gap_front`` (m, bumper to bumper, 0 when the bodies overlap), ``closing_speed_front``
+      (m/s, > 0 when closing) and ``time_to_collision`` (s; 0 when the gap is 0) of the most
+      urgent leader, the leader (see below) with the smallest time-to-collision;
+    - ``time_to_collision_rear``: the smallest time-to-collision with a follower, on a step with a
+      lane change (the horizon on other steps) (s);
+    - ``time_headway``: gap to the nearest leader over the ego's speed (s; 0 when the gap is 0);
     - ``traffic_density``: vehicles within ``density_radius`` metres along the road, per km and lane;
     - ``distance_to_road_edge`` (m, from the vehicle's side; negative when over the edge) and
       ``lane_boundary_violation`` (the vehicle body crosses a road edge);
@@ -121,14 +166,31 @@ class SafetyFeatures(Transform):
       state kept in the TensorDict like :class:`~torchrl.envs.transforms.StepCounter`; capped at
       ``max_steps_since_lane_change``, the value it takes on reset).
 
+    Leaders and followers. A vehicle counts for every lane its body overlaps (its centre within
+    ``lane_width / 2 + vehicle_width / 2`` of the lane centre, as highway-env's
+    ``Road.neighbour_vehicles`` counts it: :func:`lanes_overlapped`), so a car straddling two lanes
+    counts for both. The lanes that matter to the ego are the lanes its body overlaps from its
+    lateral position now to where its lateral speed ``vy`` takes it in ``lateral_lookahead``
+    seconds: keeping a lane, that lane; while changing lanes, its current and its target lane.
+    The default 0.6 s is the time constant of highway-env's lane controller (its lateral speed
+    command is the lateral error over 0.6 s). A lane change requested less than about 0.2 s before
+    the observation may not show in it yet (the ego has no lateral speed yet); at highway-env's
+    1 decision/s the ego straddles both lanes by the next observation. Each lane that matters has a leader,
+    the nearest vehicle in it not wholly behind the ego (in front, ``dx >= 0``, as highway-env's
+    leader, or alongside, ``-vehicle_length < dx < 0``, at a gap of 0), and a follower, the nearest
+    behind (``dx < 0``); see :func:`lane_leaders` and :func:`most_urgent`.
+
     Args:
         lanes_count: number of lanes of the road (for the road edges and the density).
         in_key: the raw Kinematics observation, physical units (see :data:`KINEMATICS_OBSERVATION`).
-        features: the observation's feature names, in order; must include presence, x, y, vx.
+        features: the observation's feature names, in order; must include presence, x, y, vx
+            (``vy``, if present, tells where a lane change is heading).
         perception_range: gap reported when there is no vehicle (m).
         ttc_horizon, headway_horizon: caps of the time features (s).
         density_radius: half-length of the road window over which density is counted (m).
         lane_width, vehicle_length, vehicle_width: highway-env's geometry.
+        lateral_lookahead: how far ahead (s) the ego's lateral speed is followed to find the lane it
+            is moving into (0: only the lanes its body overlaps now).
         max_steps_since_lane_change: cap of the lane-change counter (its value after a reset).
 
     Examples:
@@ -143,6 +205,13 @@ class SafetyFeatures(Transform):
         >>> rollout = env.rollout(3)
         >>> rollout["next", "time_to_collision"].shape
         torch.Size([3, 1])
+
+        A car 10 m ahead (centre to centre), 2.5 m to the side, closing at 10 m/s: its body
+        overlaps the ego's lane, so it is the leader (TTC = (10 - 5) / 10 s):
+
+        >>> observation = torch.tensor([[1.0, 100.0, 4.0, 25.0, 0.0], [1.0, 10.0, 2.5, -10.0, 0.0]])
+        >>> SafetyFeatures(lanes_count=3).observation_features(observation)["time_to_collision"]
+        tensor([0.5000])
     """
 
     def __init__(
@@ -157,6 +226,7 @@ class SafetyFeatures(Transform):
         lane_width: float = LANE_WIDTH,
         vehicle_length: float = VEHICLE_LENGTH,
         vehicle_width: float = VEHICLE_WIDTH,
+        lateral_lookahead: float = LATERAL_LOOKAHEAD,
         max_steps_since_lane_change: int = 1000,
     ):
         features = list(features)
@@ -176,9 +246,11 @@ class SafetyFeatures(Transform):
             ("max_steps_since_lane_change", max_steps_since_lane_change),
         ]:
             check_number(name, value, lambda v: v > 0, "> 0")
+        check_number("lateral_lookahead", lateral_lookahead, lambda v: v >= 0, ">= 0 (seconds)")
         super().__init__(in_keys=[in_key], out_keys=list(SAFETY_FEATURE_KEYS))
         self.lanes_count = int(lanes_count)
         self.index = {name: features.index(name) for name in ("presence", "x", "y", "vx")}
+        self.vy_index = features.index("vy") if "vy" in features else None
         self.perception_range = float(perception_range)
         self.ttc_horizon = float(ttc_horizon)
         self.headway_horizon = float(headway_horizon)
@@ -186,37 +258,57 @@ class SafetyFeatures(Transform):
         self.lane_width = float(lane_width)
         self.vehicle_length = float(vehicle_length)
         self.vehicle_width = float(vehicle_width)
+        self.lateral_lookahead = float(lateral_lookahead)
         self.max_steps_since_lane_change = int(max_steps_since_lane_change)
 
     # -- the features of one observation ---------------------------------------------------------
+    def lanes_that_matter(self, observation: torch.Tensor) -> torch.Tensor:
+        """Which other vehicles count in which lane that matters to the ego (see the class
+        docstring), ``(*batch, vehicles - 1, lanes_count)``; ``observation`` as
+        :meth:`observation_features` takes it."""
+        i = self.index
+        ego, others = observation[..., 0, :], observation[..., 1:, :]
+        ego_y = ego[..., i["y"]]
+        ego_vy = ego[..., self.vy_index] if self.vy_index is not None else torch.zeros_like(ego_y)
+        heading_to = ego_y + ego_vy * self.lateral_lookahead
+        geometry = (self.lanes_count, self.lane_width, self.vehicle_width)
+        ego_lanes = lanes_overlapped(
+            torch.minimum(ego_y, heading_to), torch.maximum(ego_y, heading_to), *geometry
+        )
+        others_y = ego_y.unsqueeze(-1) + others[..., i["y"]]
+        others_lanes = lanes_overlapped(others_y, others_y, *geometry)
+        present = (others[..., i["presence"]] > 0.5).unsqueeze(-1)
+        return others_lanes & ego_lanes.unsqueeze(-2) & present
+
     def observation_features(self, observation: torch.Tensor) -> dict[str, torch.Tensor]:
         """Features that depend on one observation only (no previous step)."""
         i = self.index
         observation = torch.nan_to_num(observation.float(), nan=0.0, posinf=0.0, neginf=0.0)
         ego, others = observation[..., 0, :], observation[..., 1:, :]
         present = others[..., i["presence"]] > 0.5
+        in_lane = self.lanes_that_matter(observation)
         ego_speed = ego[..., i["vx"] : i["vx"] + 1]
         ego_y = ego[..., i["y"] : i["y"] + 1]
+        dx, dvx = others[..., i["x"]], others[..., i["vx"]]
 
-        def nearest(ahead: bool):
-            return nearest_in_lane(
-                others,
-                present,
-                ahead,
-                self.lane_width,
-                self.vehicle_length,
-                self.perception_range,
-                i["x"],
-                i["y"],
-                i["vx"],
-            )
+        def neighbours(ahead: bool):
+            return lane_leaders(dx, dvx, in_lane, ahead, self.vehicle_length, self.perception_range)
 
-        gap_front, closing_front, leader = nearest(ahead=True)
-        gap_rear, closing_rear, _ = nearest(ahead=False)
-        headway = time_headway(gap_front, ego_speed, self.headway_horizon)
-        headway = torch.where(leader, headway, torch.full_like(headway, self.headway_horizon))
+        leader_gaps, leader_closing, leaders = neighbours(ahead=True)
+        gap_front, closing_front, ttc_front, _ = most_urgent(
+            leader_gaps, leader_closing, leaders, self.ttc_horizon
+        )
+        _, _, ttc_rear, _ = most_urgent(*neighbours(ahead=False), self.ttc_horizon)
+        # tailgating: the headway to the nearest of the leaders
+        nearest_gap = torch.where(leaders, leader_gaps, float("inf")).min(-1, keepdim=True).values
+        headway = time_headway(
+            nearest_gap.clamp_max(self.perception_range), ego_speed, self.headway_horizon
+        )
+        headway = torch.where(
+            leaders.any(-1, keepdim=True), headway, torch.full_like(headway, self.headway_horizon)
+        )
 
-        near = present & (others[..., i["x"]].abs() <= self.density_radius)
+        near = present & (dx.abs() <= self.density_radius)
         window_km = 2 * self.density_radius / 1000.0
         density = near.sum(-1, keepdim=True).float() / (window_km * self.lanes_count)
 
@@ -230,8 +322,8 @@ class SafetyFeatures(Transform):
             keys.EGO_LANE: lane,
             keys.GAP_FRONT: gap_front,
             keys.CLOSING_SPEED_FRONT: closing_front,
-            keys.TIME_TO_COLLISION: time_to_collision(gap_front, closing_front, self.ttc_horizon),
-            _REAR_ANY_STEP: time_to_collision(gap_rear, closing_rear, self.ttc_horizon),
+            keys.TIME_TO_COLLISION: ttc_front,
+            _REAR_ANY_STEP: ttc_rear,
             keys.TIME_HEADWAY: headway,
             keys.TRAFFIC_DENSITY: density,
             keys.DISTANCE_TO_ROAD_EDGE: to_edge,
