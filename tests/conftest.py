@@ -43,6 +43,7 @@ def features_td(**values):
         time_headway=10.0,
         traffic_density=0.0,
         lane_boundary_violation=False,
+        off_road_request=False,
         lane_change=False,
         speed_change=0.0,
         steps_since_lane_change=1000,

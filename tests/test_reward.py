@@ -164,3 +164,17 @@ def test_reward_needs_features_first():
     assert set(AdaptiveSafetyReward().in_keys) - {"reward", "crashed"} <= set(
         SafetyFeatures(lanes_count=3).out_keys
     )
+
+
+def test_road_edge_penalty_fires_on_a_request_past_the_edge(compose_config):
+    transform = adaptive(compose_config)
+    assert reward_of(transform)["reward_safety"].item() == 0.0
+    request = reward_of(transform, off_road_request=True)["reward_safety"].item()
+    assert request == pytest.approx(-transform.boundary_weight)  # density 0: scale 1
+    dense = reward_of(transform, off_road_request=True, traffic_density=15.0)
+    assert dense["reward_safety"].item() == pytest.approx(-2 * transform.boundary_weight)
+    over = reward_of(transform, lane_boundary_violation=True)["reward_safety"].item()
+    both = reward_of(transform, lane_boundary_violation=True, off_road_request=True)
+    assert over == both["reward_safety"].item() == request  # one road-edge penalty per step
+    single = adaptive(compose_config, "single_objective")
+    assert reward_of(single, off_road_request=True)["reward_safety"].item() == 0.0

@@ -221,3 +221,83 @@ def test_leader_agrees_with_highway_env_live(lanes):
     counts = check(lanes, steps=300, seed=lanes)
     assert counts.highway_short >= 20, "the episodes must hold close leaders to check"
     assert counts.missed == 0, counts.missed_examples
+
+
+# -- the road edge: a lane change requested past it ---------------------------------------------
+LEFT, KEEP, RIGHT = 0, 1, 2  # highway-env's lateral actions (the same indices in its meta actions)
+
+
+def one_hot(*indices):
+    return torch.nn.functional.one_hot(torch.tensor(indices), 3).squeeze(0)
+
+
+def test_off_road_request_is_a_lane_change_towards_the_edge_from_an_edge_lane():
+    transform = SafetyFeatures(lanes_count=3)
+    # ego in lane 0, 1 and 2 (the left-most, middle and right-most lanes of 3)
+    obs = torch.stack([kinematics(ego=(0.0, 4.0 * lane, 25.0)) for lane in range(3)])
+    state = transform._reset(
+        TensorDict(batch_size=[3]), TensorDict(observation=obs, batch_size=[3])
+    )
+    expected = {LEFT: [True, False, False], KEEP: [False] * 3, RIGHT: [False, False, True]}
+    for action, requested in expected.items():
+        for encoded in (
+            one_hot(action, action, action),
+            torch.full((3,), action),
+        ):  # one-hot, index
+            step = state.clone().set("action", encoded)
+            out = transform._step(step, TensorDict(observation=obs, batch_size=[3]))
+            assert out["off_road_request"].flatten().tolist() == requested, (action, encoded)
+    no_action = transform._step(state, TensorDict(observation=obs, batch_size=[3]))
+    assert not no_action["off_road_request"].any()
+    # the lane the action was chosen in counts: left from lane 1 is a lane change, even though
+    # the ego is in lane 0 at the next observation; left again from there is off the road
+    middle = transform._reset(
+        TensorDict(), TensorDict(observation=kinematics(ego=(0.0, 4.0, 25.0)))
+    )
+    moved = TensorDict(observation=kinematics(ego=(25.0, 0.0, 25.0)))
+    step1 = transform._step(middle.set("action", one_hot(LEFT)), moved)
+    assert not step1["off_road_request"].item() and step1["lane_change"].item()
+    step2 = transform._step(step1.clone().set("action", one_hot(LEFT)), moved.clone())
+    assert step2["off_road_request"].item()
+    assert not state["off_road_request"].any()  # reset
+
+
+def test_off_road_request_agrees_with_highway_env_live():
+    """highway-env ignores a lane change past the edge (its target lane stays): the feature is set
+    exactly on those steps, and the ego's side then stays >= 1 m from the edge."""
+    from torchrl.envs import Compose, GymWrapper, TransformedEnv
+    from torchrl.envs.utils import step_mdp
+
+    from safelane.sim import make_highway
+    from safelane.torchrl_access import gym_env
+    from safelane.transforms import KINEMATICS_OBSERVATION, AdaptiveSafetyReward, HighwayInfoReader
+
+    lanes = 3
+    config = {
+        "observation": KINEMATICS_OBSERVATION,
+        "lanes_count": lanes,
+        "action": {"type": "DiscreteMetaAction", "longitudinal": False, "lateral": True},
+    }
+    base = GymWrapper(make_highway("highway-fast-v0", config=config, fast_sim=True))
+    env = TransformedEnv(
+        base.set_info_dict_reader(HighwayInfoReader()),
+        Compose(SafetyFeatures(lanes_count=lanes), AdaptiveSafetyReward()),
+    )
+    env.set_seed(0)
+    torch.manual_seed(0)
+    td, requests = env.reset(), 0
+    for _ in range(150):
+        target = gym_env(env).unwrapped.vehicle.target_lane_index[2]
+        td = env.step(env.rand_action(td))
+        action = td["action"].argmax().item()
+        past_edge = (action == LEFT and target == 0) or (action == RIGHT and target == lanes - 1)
+        step = td["next"]
+        assert step["off_road_request"].item() == past_edge
+        if past_edge and not step["crashed"].item():
+            assert step["distance_to_road_edge"].item() >= 1.0 - 1e-4
+            assert step["reward_safety"].item() <= -1.0  # boundary_weight x density scale >= 1
+        requests += past_edge
+        td = step_mdp(td)
+        if td["done"].item():
+            td = env.reset()
+    assert requests >= 10, "random actions in 3 lanes request past the edge often"

@@ -6,7 +6,7 @@ collision_penalty: 5.0      # R_safety: a collision
 ttc_weight: 1.0             #   time-to-collision below its threshold
 headway_weight: 0.5         #   time headway below its threshold (tailgating)
 cut_in_weight: 1.0          #   a lane change with a short rear TTC in the new lane
-boundary_weight: 1.0        #   the vehicle crossing a road edge
+boundary_weight: 1.0        #   a lane change requested past a road edge (or the body over it)
 penalty_density_gain: 1.0   #   risk penalties x (1 + gain * density / reference_density)
 proximity_scaling: true     #   graded by how far below the threshold (false: fixed penalty)
 ttc_threshold: 2.0          # [s] base thresholds ...

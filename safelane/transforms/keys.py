@@ -10,6 +10,7 @@ from __future__ import annotations
 OBSERVATION = (
     "observation"  # highway-env's Kinematics rows, physical units, (*batch, vehicles, features)
 )
+ACTION = "action"  # the agent's action: one-hot (*batch, actions) or an index (*batch[, 1])
 REWARD = "reward"  # the env's reward; AdaptiveSafetyReward replaces it by SafeLane's
 
 # -- highway-env's info dict (HighwayInfoReader) -------------------------------------------------
@@ -29,6 +30,7 @@ TIME_HEADWAY = "time_headway"
 TRAFFIC_DENSITY = "traffic_density"
 DISTANCE_TO_ROAD_EDGE = "distance_to_road_edge"
 LANE_BOUNDARY_VIOLATION = "lane_boundary_violation"
+OFF_ROAD_REQUEST = "off_road_request"
 LANE_CHANGE = "lane_change"
 SPEED_CHANGE = "speed_change"
 STEPS_SINCE_LANE_CHANGE = "steps_since_lane_change"
@@ -43,6 +45,7 @@ SAFETY_FEATURE_KEYS = (
     TRAFFIC_DENSITY,
     DISTANCE_TO_ROAD_EDGE,
     LANE_BOUNDARY_VIOLATION,
+    OFF_ROAD_REQUEST,
     LANE_CHANGE,
     SPEED_CHANGE,
     STEPS_SINCE_LANE_CHANGE,

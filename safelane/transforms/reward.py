@@ -27,6 +27,7 @@ _FEATURE_IN_KEYS = (
     keys.TIME_HEADWAY,
     keys.TRAFFIC_DENSITY,
     keys.LANE_BOUNDARY_VIOLATION,
+    keys.OFF_ROAD_REQUEST,
     keys.LANE_CHANGE,
     keys.SPEED_CHANGE,
     keys.STEPS_SINCE_LANE_CHANGE,
@@ -81,9 +82,12 @@ class AdaptiveSafetyReward(Transform):
     - ``R_progress = progress_weight * clip((v - v_low) / (v_high - v_low), 0, 1)``;
     - ``R_safety = -collision_penalty * crashed - (1 + penalty_density_gain * d) * (
       ttc_weight * s(TTC, T_ttc) + headway_weight * s(headway, T_headway)
-      + cut_in_weight * lane_change * s(TTC_rear, T_ttc) + boundary_weight * boundary_violation)``,
+      + cut_in_weight * lane_change * s(TTC_rear, T_ttc) + boundary_weight * road_edge)``,
       where ``s`` is :func:`shortfall` (graded by proximity, or an indicator when
-      ``proximity_scaling=False``);
+      ``proximity_scaling=False``) and ``road_edge`` is 1 on a step whose action asked for a lane
+      change past a road edge (``off_road_request``) or whose vehicle body crosses a road edge
+      (``lane_boundary_violation``, which highway-env's discrete actions reach only when a
+      collision's impact pushes the ego), else 0;
     - ``R_comfort = -lane_change_weight * lane_change * (1 + repeat_lane_change_weight
       * max(0, 1 - (steps_since_lane_change - 1) / lane_change_window))``: a lane change right
       after another costs up to ``1 + repeat_lane_change_weight`` times more (temporal constraint);
@@ -197,6 +201,9 @@ class AdaptiveSafetyReward(Transform):
         progress = self.progress_weight * ((speed - self.speed_low) / span).clamp(0, 1)
 
         proximity = self.proximity_scaling
+        road_edge = (
+            td.get(keys.LANE_BOUNDARY_VIOLATION).bool() | td.get(keys.OFF_ROAD_REQUEST).bool()
+        ).float()
         risk = (
             self.ttc_weight * shortfall(td.get(keys.TIME_TO_COLLISION), ttc_threshold, proximity)
             + self.headway_weight
@@ -204,7 +211,7 @@ class AdaptiveSafetyReward(Transform):
             + self.cut_in_weight
             * lane_change
             * shortfall(td.get(keys.TIME_TO_COLLISION_REAR), ttc_threshold, proximity)
-            + self.boundary_weight * td.get(keys.LANE_BOUNDARY_VIOLATION).float()
+            + self.boundary_weight * road_edge
         )
         density_scale = 1 + self.penalty_density_gain * density / self.reference_density
         safety = -self.collision_penalty * crashed - density_scale * risk

@@ -141,6 +141,14 @@ def most_urgent(
     return gap.gather(-1, lane), closing.gather(-1, lane), smallest, found.any(-1, keepdim=True)
 
 
+def action_index(action: torch.Tensor, batch_shape: torch.Size) -> torch.Tensor:
+    """The action as an index shaped ``(*batch, 1)``, from a one-hot ``(*batch, actions)``
+    action or an index shaped ``(*batch,)`` or ``(*batch, 1)``."""
+    if action.ndim > len(batch_shape) and action.shape[-1] > 1:
+        return action.argmax(-1, keepdim=True)
+    return action.reshape(*batch_shape, 1).long()
+
+
 #: The rear TTC of every step, before it is kept only for steps with a lane change (internal).
 _REAR_ANY_STEP = "_time_to_collision_rear"
 
@@ -159,7 +167,13 @@ class SafetyFeatures(Transform):
     - ``time_headway``: gap to the nearest leader over the ego's speed (s; 0 when the gap is 0);
     - ``traffic_density``: vehicles within ``density_radius`` metres along the road, per km and lane;
     - ``distance_to_road_edge`` (m, from the vehicle's side; negative when over the edge) and
-      ``lane_boundary_violation`` (the vehicle body crosses a road edge);
+      ``lane_boundary_violation`` (the vehicle body crosses a road edge; with highway-env's
+      discrete actions the ego's side stays >= 1 m from the edge unless a collision's impact
+      pushes it, so this is False on every step without a collision);
+    - ``off_road_request``: this step's action asked for a lane change past a road edge (left in the
+      left-most lane 0, right in the right-most lane), ``ego_lane`` being the lane when the action
+      was chosen; highway-env ignores such a request (the ego keeps its lane). False when the
+      TensorDict holds no action;
     - ``lane_change``: the ego's lane index changed this step; ``speed_change``: absolute change of
       the ego's speed this step (m/s);
     - ``steps_since_lane_change``: steps between the previous lane change and this step (per-env
@@ -192,6 +206,9 @@ class SafetyFeatures(Transform):
         lateral_lookahead: how far ahead (s) the ego's lateral speed is followed to find the lane it
             is moving into (0: only the lanes its body overlaps now).
         max_steps_since_lane_change: cap of the lane-change counter (its value after a reset).
+        action_key: where the step's action is (one-hot or index); None: no ``off_road_request``.
+        left_action, right_action: the indices of highway-env's ``LANE_LEFT`` and ``LANE_RIGHT``
+            (0 and 2 in both its lateral (3) and meta (5) action sets).
 
     Examples:
         >>> import gymnasium as gym
@@ -228,6 +245,9 @@ class SafetyFeatures(Transform):
         vehicle_width: float = VEHICLE_WIDTH,
         lateral_lookahead: float = LATERAL_LOOKAHEAD,
         max_steps_since_lane_change: int = 1000,
+        action_key: str | None = keys.ACTION,
+        left_action: int = 0,
+        right_action: int = 2,
     ):
         features = list(features)
         missing = {"presence", "x", "y", "vx"} - set(features)
@@ -247,6 +267,12 @@ class SafetyFeatures(Transform):
         ]:
             check_number(name, value, lambda v: v > 0, "> 0")
         check_number("lateral_lookahead", lateral_lookahead, lambda v: v >= 0, ">= 0 (seconds)")
+        for name, value in [("left_action", left_action), ("right_action", right_action)]:
+            check_number(name, value, lambda v: v >= 0 and v == int(v), "an integer >= 0")
+        if left_action == right_action:
+            raise ValueError(
+                f"left_action={left_action!r} is out of range: must differ from right_action"
+            )
         super().__init__(in_keys=[in_key], out_keys=list(SAFETY_FEATURE_KEYS))
         self.lanes_count = int(lanes_count)
         self.index = {name: features.index(name) for name in ("presence", "x", "y", "vx")}
@@ -260,6 +286,8 @@ class SafetyFeatures(Transform):
         self.vehicle_width = float(vehicle_width)
         self.lateral_lookahead = float(lateral_lookahead)
         self.max_steps_since_lane_change = int(max_steps_since_lane_change)
+        self.action_key = action_key
+        self.left_action, self.right_action = int(left_action), int(right_action)
 
     # -- the features of one observation ---------------------------------------------------------
     def lanes_that_matter(self, observation: torch.Tensor) -> torch.Tensor:
@@ -330,6 +358,17 @@ class SafetyFeatures(Transform):
             keys.LANE_BOUNDARY_VIOLATION: to_edge < 0,
         }
 
+    def off_road_request(self, tensordict: TensorDictBase, lane: torch.Tensor) -> torch.Tensor:
+        """Whether ``tensordict``'s action asks for a lane change past a road edge from ``lane``
+        (the ego's lane when it chose the action), shaped like ``lane``."""
+        action = None if self.action_key is None else tensordict.get(self.action_key, None)
+        if action is None:
+            return torch.zeros_like(lane, dtype=torch.bool)
+        index = action_index(action, lane.shape[:-1]).to(lane.device)
+        towards_left = (index == self.left_action) & (lane == 0)
+        towards_right = (index == self.right_action) & (lane == self.lanes_count - 1)
+        return towards_left | towards_right
+
     def _write(self, tensordict: TensorDictBase, features: dict[str, torch.Tensor]) -> None:
         for key, value in features.items():
             if not key.startswith("_"):
@@ -354,6 +393,7 @@ class SafetyFeatures(Transform):
             features.pop(_REAR_ANY_STEP),
             torch.full_like(speed, self.ttc_horizon),
         )
+        features[keys.OFF_ROAD_REQUEST] = self.off_road_request(tensordict, previous_lane)
         features[keys.LANE_CHANGE] = lane_change
         features[keys.SPEED_CHANGE] = (speed - previous_speed).abs()
         features[keys.STEPS_SINCE_LANE_CHANGE] = count
@@ -368,6 +408,7 @@ class SafetyFeatures(Transform):
         speed = features[keys.EGO_SPEED]
         features[keys.TIME_TO_COLLISION_REAR] = torch.full_like(speed, self.ttc_horizon)
         features[keys.SPEED_CHANGE] = torch.zeros_like(speed)
+        features[keys.OFF_ROAD_REQUEST] = torch.zeros_like(features[keys.LANE_BOUNDARY_VIOLATION])
         fresh_count = torch.full_like(features[keys.EGO_LANE], self.max_steps_since_lane_change)
         features[keys.STEPS_SINCE_LANE_CHANGE] = keep_where_not_reset(
             keys.STEPS_SINCE_LANE_CHANGE, fresh_count, tensordict, tensordict_reset
@@ -393,7 +434,7 @@ class SafetyFeatures(Transform):
         device = observation_spec.device
         shape = (*batch, 1)
         for key in SAFETY_FEATURE_KEYS:
-            if key in (keys.LANE_BOUNDARY_VIOLATION, keys.LANE_CHANGE):
+            if key in (keys.LANE_BOUNDARY_VIOLATION, keys.OFF_ROAD_REQUEST, keys.LANE_CHANGE):
                 spec = Categorical(2, shape=shape, dtype=torch.bool, device=device)
             elif key == keys.EGO_LANE:
                 spec = Bounded(
