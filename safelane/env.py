@@ -96,7 +96,8 @@ def make_transforms(
     shield_cfg: Mapping[str, Any] | None = None,
 ) -> Compose:
     """Safety features, the reward, episode statistics (all in physical units), the action shield
-    if one is configured (``conf/shield/``), then the network's observation."""
+    if one is configured (``conf/shield/``), then the network's observation, scaled by
+    ``env.observation_scales`` (fixed numbers saved with the config, whatever ``lanes_count``)."""
     lanes = int(env_cfg["lanes_count"])
     features = SafetyFeatures(lanes_count=lanes, **dict(env_cfg["features"]))
     transforms = [
@@ -110,7 +111,13 @@ def make_transforms(
     ]
     if shield_cfg and shield_cfg.get("_target_"):
         transforms.append(instantiate(shield_cfg, lanes_count=lanes))
-    transforms.append(NormalizeKinematics(lanes_count=lanes))
+    scales = env_cfg.get("observation_scales")
+    if scales is None:  # a config from before the scales were part of it (y scaled by lanes_count)
+        raise ValueError(
+            "env.observation_scales is missing: the network's observation scales must be in the "
+            "env config (see conf/env/highway.yaml)"
+        )
+    transforms.append(NormalizeKinematics(**dict(scales)))
     return Compose(*transforms)
 
 

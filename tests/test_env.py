@@ -2,13 +2,16 @@
 
 import functools
 
+import numpy as np
 import pytest
 import torch
+from conftest import kinematics
 from omegaconf import OmegaConf
+from tensordict import TensorDict
 from torchrl.envs import ParallelEnv
 from torchrl.envs.utils import check_env_specs
 
-from safelane.env import highway_config, make_env
+from safelane.env import highway_config, make_env, make_transforms
 from safelane.transforms import REWARD_TERM_KEYS, SAFETY_FEATURE_KEYS
 
 ENVS = ["highway", "highway_fast"]
@@ -120,3 +123,53 @@ def test_transforms_over_a_parallel_env_keep_per_env_state_across_partial_resets
                 assert length[i, t] == length[i, t - 1] + 1
                 assert since[i, t] == (1 if changed[i, t - 1] else min(since[i, t - 1] + 1, 1000))
     torch.testing.assert_close(step["reward"], sum(step[key] for key in REWARD_TERM_KEYS))
+
+
+def _network_input(compose_config, lanes, observation):
+    cfg = compose_config("env=highway_fast", f"env.lanes_count={lanes}")
+    normalize = make_transforms(cfg.env, cfg.reward, cfg.metrics)[-1]
+    return normalize(TensorDict(observation=observation))["observation"]
+
+
+def test_the_same_scene_gives_the_same_network_input_on_3_and_4_lanes(compose_config):
+    # ego in lane 1 at 25 m/s; a car 20 m ahead in lane 0, one 15 m behind in lane 2
+    observation = kinematics(ego=(300.0, 4.0, 25.0), others=[(20.0, -4.0, -3.0), (-15.0, 4.0, 2.0)])
+    three, four = (_network_input(compose_config, lanes, observation) for lanes in (3, 4))
+    torch.testing.assert_close(three, four, rtol=0, atol=0)
+    assert three[0, 2].item() == pytest.approx(4.0 / 16.0)  # y / env.observation_scales.y_scale
+
+
+def test_the_same_live_scene_gives_the_same_network_input_on_3_and_4_lanes(compose_config):
+    """highway-env observes one scene, placed on a 3- and a 4-lane road, the same way; so does
+    the network."""
+    from highway_env.vehicle.kinematics import Vehicle
+
+    from safelane.sim import make_highway
+
+    inputs = []
+    for lanes in (3, 4):
+        cfg = compose_config("env=highway_fast", f"env.lanes_count={lanes}")
+        highway = make_highway(cfg.env.id, config=highway_config(cfg.env), fast_sim=False)
+        highway.reset(seed=0)
+        road, ego = highway.unwrapped.road, highway.unwrapped.vehicle
+        ego.position, ego.heading, ego.speed = np.array([300.0, 4.0]), 0.0, 25.0
+        others = [Vehicle(road, [320.0, 0.0], 0.0, 22.0), Vehicle(road, [285.0, 8.0], 0.0, 27.0)]
+        road.vehicles = [ego, *others]
+        observation = torch.as_tensor(highway.unwrapped.observation_type.observe())
+        inputs.append(_network_input(compose_config, lanes, observation))
+        highway.close()
+    torch.testing.assert_close(inputs[0], inputs[1], rtol=0, atol=0)
+    # the rows are sorted by distance: the car behind (15 m), then the one ahead (20 m)
+    assert inputs[0][1:3, 2].tolist() == pytest.approx([4.0 / 16.0, -4.0 / 16.0])
+
+
+def test_observation_scales_are_saved_with_the_config_and_checked(compose_config):
+    cfg = compose_config("env=highway", "env.observation_scales.y_scale=20")
+    normalize = make_transforms(cfg.env, cfg.reward, cfg.metrics)[-1]
+    assert normalize.scale.tolist() == [1.0, 100.0, 20.0, 40.0, 40.0]
+    bad = compose_config("env=highway", "env.observation_scales.y_scale=0")
+    with pytest.raises(ValueError, match="y_scale=0 is out of range"):
+        make_transforms(bad.env, bad.reward, bad.metrics)
+    old = {k: v for k, v in _plain(cfg.env).items() if k != "observation_scales"}
+    with pytest.raises(ValueError, match="env.observation_scales is missing"):
+        make_transforms(old, cfg.reward, cfg.metrics)

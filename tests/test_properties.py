@@ -25,7 +25,7 @@ def observations(draw, batch=2):
 def test_transforms_emit_finite_values(before, after, lanes, crashed):
     features = SafetyFeatures(lanes_count=lanes)
     reward = AdaptiveSafetyReward()
-    normalize = NormalizeKinematics(lanes_count=lanes)
+    normalize = NormalizeKinematics()
     state = features._reset(
         TensorDict(batch_size=[2]), TensorDict(observation=before, batch_size=[2])
     )

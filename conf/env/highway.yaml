@@ -9,6 +9,10 @@ simulation_frequency: 15  # [Hz]
 actions: lateral        # lateral: 3 actions (left, keep lane, right); meta: highway-env's 5 meta-actions
 fast_sim: true          # SafeLane's accelerated simulation, bit-identical to highway-env's (false: stock)
 observation_vehicles: 10  # rows of the Kinematics observation (ego first)
+observation_scales:     # NormalizeKinematics arguments: the network's input units, the same on any lanes_count
+  x_scale: 100.0           # [m] longitudinal offsets
+  y_scale: 16.0            # [m] lateral positions and offsets (four 4 m lanes; further is clipped to 1)
+  speed_scale: 40.0        # [m/s] vx and vy
 features:               # SafetyFeatures arguments
   perception_range: 100.0  # [m] gap reported when there is no vehicle
   ttc_horizon: 10.0        # [s] cap of time-to-collision

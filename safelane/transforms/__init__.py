@@ -9,7 +9,7 @@ Append them to any TorchRL env built over highway-env (observation config
 
     env = env.set_info_dict_reader(HighwayInfoReader())  # on the GymWrapper/GymEnv
     env = TransformedEnv(env, Compose(
-        SafetyFeatures(lanes_count=3), AdaptiveSafetyReward(), NormalizeKinematics(lanes_count=3)))
+        SafetyFeatures(lanes_count=3), AdaptiveSafetyReward(), NormalizeKinematics()))
 """
 
 from safelane.transforms import keys

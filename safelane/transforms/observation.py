@@ -9,8 +9,9 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite
 from torchrl.envs import Transform
 
+from safelane.transforms._common import check_number
 from safelane.transforms.keys import OBSERVATION
-from safelane.transforms.safety_features import KINEMATICS_FEATURES, LANE_WIDTH
+from safelane.transforms.safety_features import KINEMATICS_FEATURES
 
 
 class NormalizeKinematics(Transform):
@@ -19,44 +20,61 @@ class NormalizeKinematics(Transform):
     Append it *after* the reward transforms: they need metres and m/s. The ego's absolute ``x``
     grows without bound along the road, so it is replaced by 0 (the other rows are already
     relative to the ego); the ego's ``y`` is its lateral position on the road. ``x`` is divided by
-    ``x_scale``, ``y`` by the road width, speeds by ``speed_scale``; everything is clipped to
-    [-1, 1], as highway-env's own normalisation does. (TorchRL's ``ObservationNorm`` applies one
-    affine map to every row and cannot drop the ego's absolute position, hence this transform.)
-    The output keeps the rows, ``(*batch, vehicles, features)``, so a network may read vehicles as
-    a set (attention) or flatten them (an MLP); ``flatten=True`` writes the flat vector instead.
+    ``x_scale``, ``y`` by ``y_scale``, speeds by ``speed_scale``; everything is clipped to
+    [-1, 1], as highway-env's own normalisation does. The scales are fixed numbers, not derived
+    from the road: the same scene gives the same input on any number of lanes, so an agent trained
+    on 3 lanes sees a 4-lane road in the units it learnt (lateral positions beyond ``y_scale`` are
+    clipped). (TorchRL's ``ObservationNorm`` applies one affine map to every row and cannot drop
+    the ego's absolute position, hence this transform.) The output keeps the rows,
+    ``(*batch, vehicles, features)``, so a network may read vehicles as a set (attention) or
+    flatten them (an MLP); ``flatten=True`` writes the flat vector instead.
+
+    Args:
+        features: the observation's feature names, in order.
+        in_key, out_key: the physical observation, and where the scaled one goes (default: in place).
+        x_scale: metres of longitudinal offset that map to 1.
+        y_scale: metres of lateral position or offset that map to 1 (default 16 m: four 4 m lanes,
+            highway-v0's road).
+        speed_scale: m/s of ``vx`` and ``vy`` that map to 1.
+        flatten: write ``(*batch, vehicles * features)`` instead of the rows.
 
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> observation = torch.tensor([[1.0, 1234.0, 4.0, 25.0, 0.0], [1.0, 30.0, -4.0, -5.0, 0.0]])
-        >>> out = NormalizeKinematics(lanes_count=3)(TensorDict(observation=observation))
+        >>> out = NormalizeKinematics()(TensorDict(observation=observation))
         >>> out["observation"]
-        tensor([[ 1.0000,  0.0000,  0.3333,  0.6250,  0.0000],
-                [ 1.0000,  0.3000, -0.3333, -0.1250,  0.0000]])
+        tensor([[ 1.0000,  0.0000,  0.2500,  0.6250,  0.0000],
+                [ 1.0000,  0.3000, -0.2500, -0.1250,  0.0000]])
     """
 
     def __init__(
         self,
-        lanes_count: int,
         features: Sequence[str] = KINEMATICS_FEATURES,
         in_key: str = OBSERVATION,
         out_key: str | None = None,
         x_scale: float = 100.0,
+        y_scale: float = 16.0,
         speed_scale: float = 40.0,
-        lane_width: float = LANE_WIDTH,
         flatten: bool = False,
     ):
+        for name, value in [
+            ("x_scale", x_scale),
+            ("y_scale", y_scale),
+            ("speed_scale", speed_scale),
+        ]:
+            check_number(name, value, lambda v: v > 0, "> 0")
         super().__init__(in_keys=[in_key], out_keys=[out_key or in_key])
         features = list(features)
         scale = torch.ones(len(features))
         for name, value in {
             "x": x_scale,
-            "y": lane_width * lanes_count,
+            "y": y_scale,
             "vx": speed_scale,
             "vy": speed_scale,
         }.items():
             if name in features:
-                scale[features.index(name)] = value
+                scale[features.index(name)] = float(value)
         self.register_buffer("scale", scale)
         self.x_index = features.index("x") if "x" in features else None
         self.flatten = bool(flatten)
