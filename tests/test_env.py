@@ -160,6 +160,7 @@ def test_the_same_live_scene_gives_the_same_network_input_on_3_and_4_lanes(compo
         highway.close()
     torch.testing.assert_close(inputs[0], inputs[1], rtol=0, atol=0)
     # the rows are sorted by distance: the car behind (15 m), then the one ahead (20 m)
+    assert inputs[0][1:3, 1].tolist() == pytest.approx([-15.0 / 100.0, 20.0 / 100.0])
     assert inputs[0][1:3, 2].tolist() == pytest.approx([4.0 / 16.0, -4.0 / 16.0])
 
 

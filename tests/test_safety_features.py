@@ -301,3 +301,19 @@ def test_off_road_request_agrees_with_highway_env_live():
         if td["done"].item():
             td = env.reset()
     assert requests >= 10, "random actions in 3 lanes request past the edge often"
+
+
+def test_the_network_sees_the_other_vehicles_offsets_and_not_the_ego_x():
+    from safelane.transforms import NormalizeKinematics
+
+    obs = torch.stack(
+        [
+            kinematics(ego=(1234.0, 4.0, 25.0), others=[(30.0, -4.0, -5.0), (-50.0, 0.0, 2.0)]),
+            kinematics(ego=(10.0, 8.0, 20.0), others=[(300.0, 0.0, 0.0)]),
+        ]
+    )
+    out = NormalizeKinematics()(TensorDict(observation=obs, batch_size=[2]))["observation"]
+    assert out[:, 0, 1].tolist() == [0.0, 0.0]  # the ego's absolute x is dropped
+    assert out[0, 1:3, 1].tolist() == pytest.approx([0.3, -0.5])  # the others' x offsets stay
+    assert out[1, 1, 1].item() == 1.0  # clipped
+    assert out[0, 0, 2].item() == pytest.approx(4.0 / 16.0)

@@ -80,11 +80,9 @@ class NormalizeKinematics(Transform):
         self.flatten = bool(flatten)
 
     def _apply_transform(self, observation: torch.Tensor) -> torch.Tensor:
-        scaled = observation.float() / self.scale
+        scaled = observation.float() / self.scale  # a new tensor: safe to edit in place
         if self.x_index is not None:
-            ego_x = torch.zeros_like(scaled[..., :1, :])
-            ego_x[..., 0, self.x_index] = 1
-            scaled = torch.where(ego_x.bool(), torch.zeros_like(scaled), scaled)
+            scaled[..., 0, self.x_index] = 0  # the ego's row only; the others' x are offsets
         scaled = torch.nan_to_num(scaled, nan=0.0).clamp(-1, 1)
         return scaled.flatten(-2) if self.flatten else scaled
 
