@@ -2,19 +2,35 @@
 
 import re
 
+import torch
 from conftest import REPO_ROOT
 
 
-def test_readme_user_example_runs(capsys):
+def readme_block(marker):
     readme = (REPO_ROOT / "README.md").read_text()
-    match = re.search(r"<!-- readme-example -->\s*```python\n(.*?)```", readme, re.S)
-    assert match, "README lost its tested example"
+    match = re.search(rf"<!-- {marker} -->\s*```python\n(.*?)```", readme, re.S)
+    assert match, f"README lost its tested example {marker}"
+    return compile(match.group(1), "README.md", "exec")
+
+
+def test_readme_user_example_runs(capsys):
     namespace: dict = {}
-    exec(compile(match.group(1), "README.md", "exec"), namespace)
+    exec(readme_block("readme-example"), namespace)
     rollout = namespace["rollout"]
     assert ("next", "reward_safety") in rollout.keys(True)
     assert rollout["next", "observation"].shape[-2:] == (10, 5)  # one scaled row per vehicle
     assert "tensor" in capsys.readouterr().out
+
+    # the second block continues the first: a replay buffer re-scored with another preset
+    exec(readme_block("readme-example-rescoring"), namespace)
+    steps = namespace["steps"]
+    adaptive, static = namespace["adaptive"][steps], namespace["static"][steps]
+    torch.testing.assert_close(static["next", "env_reward"], adaptive["next", "env_reward"])
+    assert not torch.equal(static["next", "reward"], adaptive["next", "reward"])
+    assert not torch.equal(static["next", "reward"], static["next", "env_reward"])
+    assert namespace["batch"]["next", "reward"].shape == (64, 1)
+    out = capsys.readouterr().out
+    assert "adaptive tensor" in out and "static tensor" in out
 
 
 def test_transforms_import_after_install():

@@ -48,18 +48,27 @@ class EpisodeStatistics(Transform):
     observation, not from any reward, so they measure every agent the same way.
 
     Examples:
+        Inside an env it runs step by step; on a trajectory (what ``env.rollout()`` returns) it
+        computes the same statistics (:meth:`forward`):
+
         >>> import torch
         >>> from tensordict import TensorDict
         >>> stats = EpisodeStatistics(
         ...     sum_keys=("reward",), ttc_thresholds=(2.0,), headway_thresholds=(), step_duration=1.0
         ... )
-        >>> state = stats._reset(TensorDict(), TensorDict(time_to_collision=torch.tensor([10.0]),
-        ...                                               ego_speed=torch.tensor([25.0])))
-        >>> step = TensorDict(reward=torch.tensor([1.0]), time_to_collision=torch.tensor([1.0]),
-        ...                   time_headway=torch.tensor([3.0]), ego_speed=torch.tensor([20.0]))
-        >>> step = stats._step(state, step)
-        >>> step["episode_reward"], step["episode_ttc_below_2s"], step["episode_min_ttc"]
-        (tensor([1.]), tensor([1.]), tensor([1.]))
+        >>> def column(*values):
+        ...     return torch.tensor(values).unsqueeze(-1)
+        >>> step = TensorDict(
+        ...     reward=column(1.0, 2.0, 0.5), time_to_collision=column(3.0, 1.0, 4.0),
+        ...     time_headway=column(3.0, 3.0, 3.0), ego_speed=column(20.0, 20.0, 20.0),
+        ...     done=column(False, True, False), batch_size=[3])
+        >>> trajectory = TensorDict(
+        ...     next=step, time_to_collision=column(10.0, 3.0, 8.0), batch_size=[3], names=["time"])
+        >>> out = stats(trajectory)["next"]
+        >>> out["episode_reward"].flatten(), out["episode_ttc_below_2s"].flatten()
+        (tensor([1.0000, 3.0000, 0.5000]), tensor([0., 1., 0.]))
+        >>> out["episode_min_ttc"].flatten()  # the second episode starts from its reset's TTC, 8 s
+        tensor([3., 1., 4.])
     """
 
     def __init__(
@@ -116,6 +125,48 @@ class EpisodeStatistics(Transform):
                 key, keep_where_not_reset(key, fresh, tensordict, tensordict_reset)
             )
         return tensordict_reset
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``transform(trajectory)`` outside an env: the statistics of a trajectory's steps.
+
+        Episode sums need every earlier step of the episode, so this takes a trajectory: a
+        TensorDict with a ``"time"`` dimension and ``"next"`` (what ``env.rollout()`` returns),
+        whose first step starts an episode. The statistics restart after each ``("next",
+        "done")`` step, and are written at every step under ``"next"`` and, as they stood before
+        the step, at the root, as the env writes them. A single transition (a replay buffer's
+        random sample) does not hold the earlier steps and is refused (``ValueError``).
+        """
+        step = tensordict.get(keys.NEXT, None)
+        if keys.TIME not in tensordict.names or step is None:
+            raise ValueError(
+                "EpisodeStatistics sums over an episode's steps: transform(tensordict) needs a "
+                "trajectory starting an episode (a 'time' dimension and 'next', as env.rollout() "
+                "returns); single transitions do not hold the earlier steps"
+            )
+        dim = tensordict.names.index(keys.TIME)
+        increments = {key: value.unbind(dim) for key, value in self._increments(step).items()}
+        ttc_next = step.get(keys.TIME_TO_COLLISION).float().unbind(dim)
+        ttc_root = tensordict.get(keys.TIME_TO_COLLISION).float().unbind(dim)
+        done = step.get(keys.DONE).unbind(dim)
+        sums = {key: torch.zeros_like(ttc_next[0]) for key in increments}
+        min_ttc = ttc_root[0]
+        before, after = {key: [] for key in self.out_keys}, {key: [] for key in self.out_keys}
+        for t in range(len(done)):
+            before[EPISODE_MIN_TTC].append(min_ttc)
+            min_ttc = torch.minimum(min_ttc, ttc_next[t])
+            after[EPISODE_MIN_TTC].append(min_ttc)
+            for key in sums:
+                before[key].append(sums[key])
+                sums[key] = sums[key] + increments[key][t]
+                after[key].append(sums[key])
+            if t + 1 < len(done):  # an episode that ended restarts from the next step's reset
+                ended = done[t].to(torch.bool)
+                sums = {k: torch.where(ended, torch.zeros_like(v), v) for k, v in sums.items()}
+                min_ttc = torch.where(ended, ttc_root[t + 1], min_ttc)
+        for key in self.out_keys:
+            tensordict.set(key, torch.stack(before[key], dim))
+            step.set(key, torch.stack(after[key], dim))
+        return tensordict
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         shape = (*observation_spec.shape, 1)

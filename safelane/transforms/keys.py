@@ -11,6 +11,9 @@ OBSERVATION = (
     "observation"  # highway-env's Kinematics rows, physical units, (*batch, vehicles, features)
 )
 ACTION = "action"  # the agent's action: one-hot (*batch, actions) or an index (*batch[, 1])
+NEXT = "next"  # a transition's step (TorchRL): the observation, features and reward it leads to
+DONE = "done"  # the episode ended at this step (TorchRL)
+TIME = "time"  # the name of a trajectory's time dimension (TorchRL's rollouts)
 REWARD = "reward"  # the env's reward; AdaptiveSafetyReward replaces it by SafeLane's
 
 # -- highway-env's info dict (HighwayInfoReader) -------------------------------------------------

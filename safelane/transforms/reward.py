@@ -95,6 +95,12 @@ class AdaptiveSafetyReward(Transform):
 
     Every weight must be >= 0 (they are magnitudes; the signs are fixed above).
 
+    Outside an env, ``transform(tensordict)`` scores the step of a transition, under ``"next"`` (as
+    a replay buffer stores it: ``rb.append_transform(AdaptiveSafetyReward(...))`` re-scores every
+    sample), or the TensorDict itself when it has no ``"next"``; the features must be there. Where
+    ``env_reward`` is already stored, the reward there is a shaped one: it is replaced and
+    ``env_reward`` (highway-env's own) is kept as it is.
+
     Examples:
         >>> import gymnasium as gym
         >>> import highway_env  # noqa: F401
@@ -109,6 +115,13 @@ class AdaptiveSafetyReward(Transform):
         >>> terms = sum(step[key] for key in ("reward_progress", "reward_safety",
         ...                                   "reward_comfort", "reward_efficiency"))
         >>> bool(torch.allclose(step["reward"], terms))
+        True
+
+        Re-scoring stored steps with another variant keeps highway-env's reward (``env_reward``):
+
+        >>> static = AdaptiveSafetyReward(proximity_scaling=False, penalty_density_gain=0.0)
+        >>> rescored = static(step.clone())
+        >>> bool(torch.equal(rescored["env_reward"], step["env_reward"]))
         True
     """
 
@@ -234,16 +247,32 @@ class AdaptiveSafetyReward(Transform):
             keys.HEADWAY_THRESHOLD: headway_threshold,
         }
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+    def _score(self, next_tensordict: TensorDictBase) -> None:
         terms = self.terms(next_tensordict)
-        env_reward = next_tensordict.get(self.reward_key)
-        if self.env_reward_key is not None:
-            next_tensordict.set(self.env_reward_key, env_reward.float())
         reward = sum(terms[key] for key in REWARD_TERM_KEYS)
-        next_tensordict.set(self.reward_key, reward.to(env_reward.dtype))
+        previous = next_tensordict.get(self.reward_key, None)
+        next_tensordict.set(
+            self.reward_key, reward.to(reward.dtype if previous is None else previous.dtype)
+        )
         for key, value in terms.items():
             next_tensordict.set(key, value)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        # In the env: the reward in the TensorDict is the env's own; keep it beside ours.
+        if self.env_reward_key is not None:
+            next_tensordict.set(self.env_reward_key, next_tensordict.get(self.reward_key).float())
+        self._score(next_tensordict)
         return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``transform(tensordict)`` outside an env: re-scores stored steps (see the class doc)."""
+        step = tensordict.get(keys.NEXT, None)
+        step = tensordict if step is None else step
+        if self.env_reward_key is not None and step.get(self.env_reward_key, None) is not None:
+            self._score(step)  # the reward there is a shaped one: env_reward stays as stored
+        else:
+            self._call(step)  # the reward there is the env's own
+        return tensordict
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase

@@ -151,6 +151,8 @@ def action_index(action: torch.Tensor, batch_shape: torch.Size) -> torch.Tensor:
 
 #: The rear TTC of every step, before it is kept only for steps with a lane change (internal).
 _REAR_ANY_STEP = "_time_to_collision_rear"
+#: What a step needs from the previous one (the root of a transition).
+_STATE_KEYS = (keys.EGO_LANE, keys.EGO_SPEED, keys.LANE_CHANGE, keys.STEPS_SINCE_LANE_CHANGE)
 
 
 class SafetyFeatures(Transform):
@@ -194,6 +196,15 @@ class SafetyFeatures(Transform):
     leader, or alongside, ``-vehicle_length < dx < 0``, at a gap of 0), and a follower, the nearest
     behind (``dx < 0``); see :func:`lane_leaders` and :func:`most_urgent`.
 
+    Outside an env, ``transform(tensordict)`` computes, for a TensorDict without ``"next"``, the
+    features of its observation alone (all but ``time_to_collision_rear``, ``off_road_request``,
+    ``lane_change``, ``speed_change`` and ``steps_since_lane_change``, which need the previous
+    step); for a transition (root at time t, ``"next"`` at t+1, as a replay buffer stores it) it
+    writes every feature of the step under ``"next"``, as the env does, from the root's action and
+    previous-step features (``ego_lane``, ``ego_speed``, ``lane_change``,
+    ``steps_since_lane_change``); without them it refuses (``ValueError``). Observations must be in
+    physical units (not yet normalised).
+
     Args:
         lanes_count: number of lanes of the road (for the road edges and the density).
         in_key: the raw Kinematics observation, physical units (see :data:`KINEMATICS_OBSERVATION`).
@@ -227,7 +238,8 @@ class SafetyFeatures(Transform):
         overlaps the ego's lane, so it is the leader (TTC = (10 - 5) / 10 s):
 
         >>> observation = torch.tensor([[1.0, 100.0, 4.0, 25.0, 0.0], [1.0, 10.0, 2.5, -10.0, 0.0]])
-        >>> SafetyFeatures(lanes_count=3).observation_features(observation)["time_to_collision"]
+        >>> from tensordict import TensorDict
+        >>> SafetyFeatures(lanes_count=3)(TensorDict(observation=observation))["time_to_collision"]
         tensor([0.5000])
     """
 
@@ -423,11 +435,27 @@ class SafetyFeatures(Transform):
         return tensordict_reset
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        # Offline use (``transform(tensordict)``): the features of the observation alone.
+        # One observation alone: the features that need no previous step.
         features = self.observation_features(next_tensordict.get(self.in_keys[0]))
         features.pop(_REAR_ANY_STEP)
         self._write(next_tensordict, features)
         return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``transform(tensordict)`` outside an env: one observation, or a transition (see above)."""
+        next_tensordict = tensordict.get(keys.NEXT, None)
+        if next_tensordict is None:
+            return self._call(tensordict)
+        missing = [key for key in _STATE_KEYS if tensordict.get(key, None) is None]
+        if missing:
+            raise ValueError(
+                f"SafetyFeatures: the transition's root lacks {missing}: a step's lane change, "
+                "speed change and lane-change counter need the previous step's features "
+                "(collect the data through an env with SafetyFeatures, or transform the "
+                "observations alone, without 'next')"
+            )
+        self._step(tensordict, next_tensordict)
+        return tensordict
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         batch = observation_spec.shape
