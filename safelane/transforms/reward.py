@@ -27,6 +27,7 @@ _FEATURE_IN_KEYS = (
     keys.TIME_HEADWAY,
     keys.TRAFFIC_DENSITY,
     keys.LANE_BOUNDARY_VIOLATION,
+    keys.OFF_ROAD_REQUEST,
     keys.LANE_CHANGE,
     keys.SPEED_CHANGE,
     keys.STEPS_SINCE_LANE_CHANGE,
@@ -81,15 +82,24 @@ class AdaptiveSafetyReward(Transform):
     - ``R_progress = progress_weight * clip((v - v_low) / (v_high - v_low), 0, 1)``;
     - ``R_safety = -collision_penalty * crashed - (1 + penalty_density_gain * d) * (
       ttc_weight * s(TTC, T_ttc) + headway_weight * s(headway, T_headway)
-      + cut_in_weight * lane_change * s(TTC_rear, T_ttc) + boundary_weight * boundary_violation)``,
+      + cut_in_weight * lane_change * s(TTC_rear, T_ttc) + boundary_weight * road_edge)``,
       where ``s`` is :func:`shortfall` (graded by proximity, or an indicator when
-      ``proximity_scaling=False``);
+      ``proximity_scaling=False``) and ``road_edge`` is 1 on a step whose action asked for a lane
+      change past a road edge (``off_road_request``) or whose vehicle body crosses a road edge
+      (``lane_boundary_violation``, which highway-env's discrete actions reach only when a
+      collision's impact pushes the ego), else 0;
     - ``R_comfort = -lane_change_weight * lane_change * (1 + repeat_lane_change_weight
       * max(0, 1 - (steps_since_lane_change - 1) / lane_change_window))``: a lane change right
       after another costs up to ``1 + repeat_lane_change_weight`` times more (temporal constraint);
     - ``R_efficiency = -speed_change_weight * speed_change / speed_change_scale`` (fuel/smoothness).
 
     Every weight must be >= 0 (they are magnitudes; the signs are fixed above).
+
+    Outside an env, ``transform(tensordict)`` scores the step of a transition, under ``"next"`` (as
+    a replay buffer stores it: ``rb.append_transform(AdaptiveSafetyReward(...))`` re-scores every
+    sample), or the TensorDict itself when it has no ``"next"``; the features must be there. Where
+    ``env_reward`` is already stored, the reward there is a shaped one: it is replaced and
+    ``env_reward`` (highway-env's own) is kept as it is.
 
     Examples:
         >>> import gymnasium as gym
@@ -105,6 +115,13 @@ class AdaptiveSafetyReward(Transform):
         >>> terms = sum(step[key] for key in ("reward_progress", "reward_safety",
         ...                                   "reward_comfort", "reward_efficiency"))
         >>> bool(torch.allclose(step["reward"], terms))
+        True
+
+        Re-scoring stored steps with another variant keeps highway-env's reward (``env_reward``):
+
+        >>> static = AdaptiveSafetyReward(proximity_scaling=False, penalty_density_gain=0.0)
+        >>> rescored = static(step.clone())
+        >>> bool(torch.equal(rescored["env_reward"], step["env_reward"]))
         True
     """
 
@@ -197,6 +214,9 @@ class AdaptiveSafetyReward(Transform):
         progress = self.progress_weight * ((speed - self.speed_low) / span).clamp(0, 1)
 
         proximity = self.proximity_scaling
+        road_edge = (
+            td.get(keys.LANE_BOUNDARY_VIOLATION).bool() | td.get(keys.OFF_ROAD_REQUEST).bool()
+        ).float()
         risk = (
             self.ttc_weight * shortfall(td.get(keys.TIME_TO_COLLISION), ttc_threshold, proximity)
             + self.headway_weight
@@ -204,7 +224,7 @@ class AdaptiveSafetyReward(Transform):
             + self.cut_in_weight
             * lane_change
             * shortfall(td.get(keys.TIME_TO_COLLISION_REAR), ttc_threshold, proximity)
-            + self.boundary_weight * td.get(keys.LANE_BOUNDARY_VIOLATION).float()
+            + self.boundary_weight * road_edge
         )
         density_scale = 1 + self.penalty_density_gain * density / self.reference_density
         safety = -self.collision_penalty * crashed - density_scale * risk
@@ -227,16 +247,32 @@ class AdaptiveSafetyReward(Transform):
             keys.HEADWAY_THRESHOLD: headway_threshold,
         }
 
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+    def _score(self, next_tensordict: TensorDictBase) -> None:
         terms = self.terms(next_tensordict)
-        env_reward = next_tensordict.get(self.reward_key)
-        if self.env_reward_key is not None:
-            next_tensordict.set(self.env_reward_key, env_reward.float())
         reward = sum(terms[key] for key in REWARD_TERM_KEYS)
-        next_tensordict.set(self.reward_key, reward.to(env_reward.dtype))
+        previous = next_tensordict.get(self.reward_key, None)
+        next_tensordict.set(
+            self.reward_key, reward.to(reward.dtype if previous is None else previous.dtype)
+        )
         for key, value in terms.items():
             next_tensordict.set(key, value)
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        # In the env: the reward in the TensorDict is the env's own; keep it beside ours.
+        if self.env_reward_key is not None:
+            next_tensordict.set(self.env_reward_key, next_tensordict.get(self.reward_key).float())
+        self._score(next_tensordict)
         return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``transform(tensordict)`` outside an env: re-scores stored steps (see the class doc)."""
+        step = tensordict.get(keys.NEXT, None)
+        step = tensordict if step is None else step
+        if self.env_reward_key is not None and step.get(self.env_reward_key, None) is not None:
+            self._score(step)  # the reward there is a shaped one: env_reward stays as stored
+        else:
+            self._call(step)  # the reward there is the env's own
+        return tensordict
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
