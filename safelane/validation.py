@@ -87,13 +87,22 @@ OPEN_GROUPS = {"reward": reward_settings, "env.features": feature_settings}
 
 
 def validate_env(cfg: Mapping[str, Any]) -> None:
-    from safelane.env import ACTION_SETS, ENV_IDS
+    from safelane.env import ACTION_SETS, ENV_IDS, LONGITUDINAL
     from safelane.transforms import SafetyFeatures
 
     _choice(cfg, "env.id", ENV_IDS)
-    _choice(cfg, "env.actions", ACTION_SETS)
+    actions = _choice(cfg, "env.actions", ACTION_SETS)
+    if _choice(cfg, "env.longitudinal", LONGITUDINAL) == "idm":
+        if actions != "lateral":
+            raise ConfigError(
+                f"env.longitudinal=idm needs env.actions=lateral (with {actions} actions the agent "
+                "drives its own speed): use env.longitudinal=fixed or auto"
+            )
+        _number(cfg, "env.idm_target_speed", lambda v: v > 0, "> 0 (m/s)")
     _choice(cfg, "env.fast_sim", (True, False))
     lanes = _number(cfg, "env.lanes_count", lambda v: v >= 1, ">= 1", integer=True)
+    if _get(cfg, "env.longitudinal") == "auto" and actions == "lateral":
+        _number(cfg, "env.idm_target_speed", lambda v: v > 0, "> 0 (m/s)")
     _number(cfg, "env.vehicles_count", lambda v: v >= 0, ">= 0", integer=True)
     _number(cfg, "env.vehicles_density", lambda v: v > 0, "> 0")
     _number(cfg, "env.duration", lambda v: v >= 1, ">= 1 (seconds)", integer=True)
@@ -144,7 +153,12 @@ def validate_metrics(cfg: Mapping[str, Any]) -> None:
 
 
 def validate_agent(cfg: Mapping[str, Any]) -> None:
-    from safelane.agent import LOSS_FUNCTIONS, TARGET_UPDATERS, make_q_network
+    from safelane.agent import (
+        LOSS_FUNCTIONS,
+        TARGET_UPDATER_SETTINGS,
+        TARGET_UPDATERS,
+        make_q_network,
+    )
     from safelane.env import num_actions
     from safelane.transforms import KINEMATICS_FEATURES
 
@@ -154,10 +168,8 @@ def validate_agent(cfg: Mapping[str, Any]) -> None:
     _number(cfg, "agent.max_grad_norm", lambda v: v > 0, "> 0")
     _choice(cfg, "agent.loss_function", LOSS_FUNCTIONS)
     target = _choice(cfg, "agent.target_update", TARGET_UPDATERS)
-    if target == "soft":
-        _number(cfg, "agent.tau", lambda v: 0 < v <= 1, "in (0, 1]")
-    else:
-        _number(cfg, "agent.hard_update_interval", lambda v: v >= 1, ">= 1", integer=True)
+    key, ok, allowed, integer = TARGET_UPDATER_SETTINGS[target]
+    _number(cfg, f"agent.{key}", ok, allowed, integer=integer)
     eps_start = _number(cfg, "agent.eps_start", lambda v: 0 <= v <= 1, "in [0, 1]")
     _number(
         cfg, "agent.eps_end", lambda v: 0 <= v <= eps_start, f"in [0, agent.eps_start={eps_start}]"
@@ -187,16 +199,40 @@ def validate_agent(cfg: Mapping[str, Any]) -> None:
     )
 
 
+def validate_shield(cfg: Mapping[str, Any]) -> None:
+    """No shield (an empty group), or a transform class (``_target_``) and its arguments."""
+    shield = dict(cfg.get("shield") or {})
+    if not shield:
+        return
+    target_class = shield.get("_target_")
+    try:
+        from hydra.utils import get_class
+
+        shield_class = get_class(target_class)
+    except Exception:
+        raise ConfigError(f"shield._target_={target_class!r} is not an importable class") from None
+    allowed = ["_target_", *arguments(shield_class, exclude=("lanes_count",))]
+    for key in shield:
+        if key not in allowed:
+            raise ConfigError(f"shield.{key} is not a known setting: must be one of {allowed}")
+
+
+def validate_agent_config(cfg: Mapping[str, Any]) -> None:
+    """The groups that build a trained agent and its env (what a checkpoint's config must hold)."""
+    validate_env(cfg)
+    validate_reward(cfg)
+    validate_metrics(cfg)
+    validate_agent(cfg)
+    validate_shield(cfg)
+    _number(cfg, "seed", lambda v: v >= 0, ">= 0", integer=True)
+
+
 def validate_train_config(cfg: Mapping[str, Any]) -> None:
     """Raises :class:`ConfigError` on the first bad value of a training config."""
     from safelane.logs import LOGGER_KINDS
     from safelane.replay import REPLAY_BUFFERS
 
-    validate_env(cfg)
-    validate_reward(cfg)
-    validate_metrics(cfg)
-    validate_agent(cfg)
-    _number(cfg, "seed", lambda v: v >= 0, ">= 0", integer=True)
+    validate_agent_config(cfg)
 
     kind = _choice(cfg, "replay.kind", REPLAY_BUFFERS)
     batch = _get(cfg, "agent.batch_size")
