@@ -10,7 +10,7 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless pygame, before hig
 
 import highway_env  # noqa: E402, F401  (registers highway-v0 and highway-fast-v0)
 from hydra.utils import instantiate  # noqa: E402
-from torchrl.envs import Compose, EnvBase, GymWrapper, TransformedEnv  # noqa: E402
+from torchrl.envs import ActionMask, Compose, EnvBase, GymWrapper, TransformedEnv  # noqa: E402
 
 from safelane.sim import make_highway  # noqa: E402
 from safelane.transforms import (  # noqa: E402
@@ -128,7 +128,11 @@ def make_transforms(
         ),
     ]
     if shield_cfg and shield_cfg.get("_target_"):
-        transforms.append(instantiate(shield_cfg, lanes_count=lanes))
+        shield = instantiate(
+            shield_cfg, lanes_count=lanes, num_actions=num_actions(env_cfg["actions"])
+        )
+        # ActionMask: the env's random actions (the collector's warm-up) respect the mask too
+        transforms += [shield, ActionMask(mask_key=shield.action_mask_key)]
     transforms.append(NormalizeKinematics(lanes_count=lanes))
     return Compose(*transforms)
 
@@ -140,6 +144,14 @@ def action_mask_key(env: TransformedEnv) -> str | None:
         if key is not None:
             return key
     return None
+
+
+def apply_action_mask(env: TransformedEnv, step) -> None:
+    """Give the env's action spec the mask of ``step`` (a restored collector step), as its
+    ``ActionMask`` does after every step, so its random actions respect it."""
+    for transform in env.transform:
+        if isinstance(transform, ActionMask):
+            transform._call(step)
 
 
 def observation_shape(env: EnvBase) -> tuple[int, ...]:

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from safelane.checkpoint import CheckpointError, CheckpointManager, load_agent
+from safelane.env import apply_action_mask
 from safelane.torchrl_access import collector_step, gym_env, set_gym_env
 
 #: Keys that may differ between a run and its resumption.
@@ -160,4 +161,5 @@ def restore_collector(parts, collector, state: Mapping) -> None:
     the RNG states: the collector continues where the checkpoint was taken."""
     set_gym_env(parts.env, pickle.loads(state["simulator"]))
     collector_step(collector).update(state["collector_step"])
+    apply_action_mask(parts.env, collector_step(collector))  # a shield's mask: the restored one
     set_rng_states(state["rng"])

@@ -43,7 +43,6 @@ from safelane.resume import (
     seed_everything,
 )
 from safelane.rollout import greedy_episode
-from safelane.transforms.keys import OBSERVATION
 
 
 class NonFiniteError(RuntimeError):
@@ -152,7 +151,7 @@ def learn(parts: Parts, num_updates: int, max_grad_norm: float, frames: int) -> 
         if parts.beta_schedule is not None:
             parts.beta_schedule.step()
     with torch.no_grad():
-        q_values = parts.actor(sample.select(OBSERVATION))["chosen_action_value"]
+        q_values = parts.actor(sample.select(*parts.actor.in_keys))["chosen_action_value"]
     if not torch.isfinite(q_values).all():
         raise NonFiniteError(f"non-finite Q-values at frame {frames}")
     return {

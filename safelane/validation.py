@@ -211,7 +211,7 @@ def validate_shield(cfg: Mapping[str, Any]) -> None:
         shield_class = get_class(target_class)
     except Exception:
         raise ConfigError(f"shield._target_={target_class!r} is not an importable class") from None
-    allowed = ["_target_", *arguments(shield_class, exclude=("lanes_count",))]
+    allowed = ["_target_", *arguments(shield_class, exclude=("lanes_count", "num_actions"))]
     for key in shield:
         if key not in allowed:
             raise ConfigError(f"shield.{key} is not a known setting: must be one of {allowed}")

@@ -151,7 +151,7 @@ class NeverLeft(Transform):
 
     action_mask_key = "action_mask"
 
-    def __init__(self, lanes_count: int):
+    def __init__(self, lanes_count: int, num_actions: int):
         super().__init__(in_keys=[], out_keys=[self.action_mask_key])
 
     def _mask(self, td: TensorDictBase) -> TensorDictBase:

@@ -25,6 +25,7 @@ from safelane.transforms.safety_features import (
     time_headway,
     time_to_collision,
 )
+from safelane.transforms.shield import SafetyShield
 
 __all__ = [
     "AdaptiveSafetyReward",
@@ -36,6 +37,7 @@ __all__ = [
     "REWARD_TERM_KEYS",
     "SAFETY_FEATURE_KEYS",
     "SafetyFeatures",
+    "SafetyShield",
     "shortfall",
     "time_headway",
     "time_to_collision",

@@ -79,3 +79,7 @@ def episode_ttc_below(seconds: float) -> str:
 def episode_headway_below(seconds: float) -> str:
     """Steps of the episode so far whose time headway is below ``seconds``."""
     return f"episode_headway_below_{seconds:g}s"
+
+
+# -- SafetyShield ----------------------------------------------------------------------------------
+ACTION_MASK = "action_mask"  # (*batch, num_actions), True = allowed

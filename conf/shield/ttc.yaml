@@ -1,0 +1,8 @@
+# SafetyShield (safelane/transforms/shield.py): masks a lane change into a short gap or off the
+# road, and FASTER (meta actions) behind a close leader; keep-lane is never masked.
+_target_: safelane.transforms.SafetyShield
+min_front_ttc: 3.0      # [s] the target lane's leader (a car alongside counts, TTC 0)
+min_front_headway: 0.5  # [s] gap to that leader over the ego's speed
+min_rear_ttc: 3.0       # [s] the target lane's follower
+min_rear_headway: 0.5   # [s] gap to the follower over its speed
+min_faster_ttc: 4.0     # [s] FASTER needs this TTC to the leader in the ego's lane (meta actions)

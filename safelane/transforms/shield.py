@@ -1,0 +1,183 @@
+"""A safety shield: an action mask that forbids the actions whose predicted outcome is unsafe."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import Binary, Composite
+from torchrl.envs import Transform
+
+from safelane.transforms._common import check_number
+from safelane.transforms.keys import ACTION_MASK, OBSERVATION
+from safelane.transforms.safety_features import (
+    KINEMATICS_FEATURES,
+    LANE_WIDTH,
+    VEHICLE_LENGTH,
+    VEHICLE_WIDTH,
+    lane_leaders,
+    lanes_overlapped,
+    time_headway,
+    time_to_collision,
+)
+
+# highway-env's DiscreteMetaAction indices (the lateral set is the first three of the meta set)
+LANE_LEFT, KEEP_LANE, LANE_RIGHT, FASTER, SLOWER = range(5)
+
+
+class SafetyShield(Transform):
+    """Writes ``action_mask`` (``(*batch, num_actions)``, True = allowed) from the Kinematics
+    observation, forbidding:
+
+    - a lane change off the road (left from the leftmost lane, right from the rightmost);
+    - a lane change into a gap that is too short: in the target lane, the leader's (the nearest
+      vehicle not wholly behind the ego, so a car alongside counts, at a gap of 0) time-to-collision
+      below ``min_front_ttc`` or time headway below ``min_front_headway``, or the follower's
+      time-to-collision below ``min_rear_ttc`` or time headway (gap over the follower's speed)
+      below ``min_rear_headway``;
+    - with the 5 meta-actions, FASTER when the time-to-collision with the leader in the ego's lane
+      is below ``min_faster_ttc``.
+
+    Keep-lane (and SLOWER) is never masked, so some action is always allowed. A vehicle counts
+    for every lane its body overlaps, as in :class:`~safelane.transforms.SafetyFeatures`. Give the
+    mask to TorchRL's ``QValueActor(action_mask_key=...)`` and ``EGreedyModule(action_mask_key=...)``
+    (SafeLane's agent does so when the env has a shield): the greedy policy, exploration and the
+    double-DQN target's argmax then respect it; follow it with TorchRL's ``ActionMask`` so that
+    the env's random actions (a collector's warm-up) respect it too. Append it before the
+    observation is normalised (it needs metres and m/s).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> shield = SafetyShield(lanes_count=3)
+        >>> observation = torch.zeros(10, 5)
+        >>> observation[0] = torch.tensor([1.0, 0.0, 4.0, 25.0, 0.0])  # the ego, in the middle lane
+        >>> observation[1] = torch.tensor([1.0, 2.0, -4.0, 0.0, 0.0])  # a car alongside, left lane
+        >>> shield(TensorDict(observation=observation))["action_mask"]
+        tensor([False,  True,  True])
+    """
+
+    action_mask_key = ACTION_MASK
+
+    def __init__(
+        self,
+        lanes_count: int,
+        num_actions: int = 3,
+        min_front_ttc: float = 3.0,
+        min_front_headway: float = 0.5,
+        min_rear_ttc: float = 3.0,
+        min_rear_headway: float = 0.5,
+        min_faster_ttc: float = 4.0,
+        in_key: str = OBSERVATION,
+        features: Sequence[str] = KINEMATICS_FEATURES,
+        perception_range: float = 100.0,
+        horizon: float = 10.0,
+        lane_width: float = LANE_WIDTH,
+        vehicle_length: float = VEHICLE_LENGTH,
+        vehicle_width: float = VEHICLE_WIDTH,
+    ):
+        if num_actions not in (3, 5):
+            raise ValueError(
+                f"num_actions={num_actions!r} is unknown: must be 3 (lateral) or 5 (meta)"
+            )
+        check_number("lanes_count", lanes_count, lambda v: v >= 1, ">= 1")
+        for name in ("min_front_ttc", "min_front_headway", "min_rear_ttc", "min_rear_headway"):
+            check_number(name, locals()[name], lambda v: v >= 0, ">= 0")
+        check_number("min_faster_ttc", min_faster_ttc, lambda v: v >= 0, ">= 0")
+        for name in (
+            "perception_range",
+            "horizon",
+            "lane_width",
+            "vehicle_length",
+            "vehicle_width",
+        ):
+            check_number(name, locals()[name], lambda v: v > 0, "> 0")
+        features = list(features)
+        missing = {"presence", "x", "y", "vx"} - set(features)
+        if missing:
+            raise ValueError(f"features={features!r} lacks {sorted(missing)}")
+        super().__init__(in_keys=[in_key], out_keys=[self.action_mask_key])
+        self.index = {name: features.index(name) for name in ("presence", "x", "y", "vx")}
+        self.lanes_count, self.num_actions = int(lanes_count), int(num_actions)
+        self.min_front_ttc, self.min_front_headway = float(min_front_ttc), float(min_front_headway)
+        self.min_rear_ttc, self.min_rear_headway = float(min_rear_ttc), float(min_rear_headway)
+        self.min_faster_ttc = float(min_faster_ttc)
+        self.perception_range, self.horizon = float(perception_range), float(horizon)
+        self.lane_width, self.vehicle_length = float(lane_width), float(vehicle_length)
+        self.vehicle_width = float(vehicle_width)
+
+    def lane_safety(self, observation: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per lane (``(*batch, lanes)``): whether a lane change into it is safe, and the leader's
+        time-to-collision; and the ego's lane (``(*batch, 1)``)."""
+        i = self.index
+        observation = torch.nan_to_num(observation.float(), nan=0.0, posinf=0.0, neginf=0.0)
+        ego, others = observation[..., 0, :], observation[..., 1:, :]
+        ego_y, ego_speed = ego[..., i["y"] : i["y"] + 1], ego[..., i["vx"] : i["vx"] + 1]
+        dx, dvx = others[..., i["x"]], others[..., i["vx"]]
+        y = ego_y + others[..., i["y"]]  # the others' lateral positions on the road
+        present = (others[..., i["presence"]] > 0.5).unsqueeze(-1)
+        lanes = lanes_overlapped(y, y, self.lanes_count, self.lane_width, self.vehicle_width)
+        in_lane = lanes & present
+
+        def neighbours(ahead: bool):
+            gap, closing, found = lane_leaders(
+                dx, dvx, in_lane, ahead, self.vehicle_length, self.perception_range
+            )
+            ttc = torch.where(found, time_to_collision(gap, closing, self.horizon), self.horizon)
+            # ahead: the ego covers the gap at its speed; behind: the follower, at its own
+            speed = ego_speed if ahead else ego_speed + closing
+            headway = time_headway(gap, speed.expand_as(gap), self.horizon)
+            return ttc, torch.where(found, headway, self.horizon)
+
+        front_ttc, front_headway = neighbours(ahead=True)
+        rear_ttc, rear_headway = neighbours(ahead=False)
+        safe = (
+            (front_ttc >= self.min_front_ttc)
+            & (front_headway >= self.min_front_headway)
+            & (rear_ttc >= self.min_rear_ttc)
+            & (rear_headway >= self.min_rear_headway)
+        )
+        ego_lane = torch.round(ego_y / self.lane_width).clamp(0, self.lanes_count - 1).long()
+        return {"safe": safe, "front_ttc": front_ttc, "ego_lane": ego_lane}
+
+    def action_mask(self, observation: torch.Tensor) -> torch.Tensor:
+        lanes = self.lane_safety(observation)
+        safe, ego_lane = lanes["safe"], lanes["ego_lane"]
+        last = self.lanes_count - 1
+
+        def change_allowed(target: torch.Tensor) -> torch.Tensor:
+            on_road = (target >= 0) & (target <= last)
+            return on_road & safe.gather(-1, target.clamp(0, last))
+
+        mask = torch.ones(*safe.shape[:-1], self.num_actions, dtype=torch.bool, device=safe.device)
+        mask[..., LANE_LEFT] = change_allowed(ego_lane - 1).squeeze(-1)
+        mask[..., LANE_RIGHT] = change_allowed(ego_lane + 1).squeeze(-1)
+        if self.num_actions == 5:
+            front_ttc = lanes["front_ttc"].gather(-1, ego_lane).squeeze(-1)
+            mask[..., FASTER] = front_ttc >= self.min_faster_ttc
+        return mask
+
+    # -- TorchRL hooks: the mask of each observation (reset included) --------------------------------
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        observation = next_tensordict.get(self.in_keys[0])
+        return next_tensordict.set(self.action_mask_key, self.action_mask(observation))
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """``shield(td)`` outside an env (a replay buffer's samples, a dataset): the mask of
+        ``td``'s observation."""
+        return self._call(tensordict)
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        observation_spec[self.action_mask_key] = Binary(
+            n=self.num_actions,
+            shape=(*observation_spec.shape, self.num_actions),
+            dtype=torch.bool,
+            device=observation_spec.device,
+        )
+        return observation_spec

@@ -1,0 +1,116 @@
+"""SafetyShield: constructed scenes, and live, no masked action is ever taken."""
+
+import pytest
+import torch
+from conftest import kinematics
+from tensordict import TensorDict
+
+from safelane.transforms import SafetyShield
+
+LEFT, KEEP, RIGHT, FASTER, SLOWER = range(5)
+MIDDLE = (0.0, 4.0, 25.0)  # the ego at x 0, in the middle lane of 3 (y = 4 m), at 25 m/s
+
+
+def mask(others=(), ego=MIDDLE, lanes=3, num_actions=3, **kwargs):
+    shield = SafetyShield(lanes_count=lanes, num_actions=num_actions, **kwargs)
+    out = shield(TensorDict(observation=kinematics(ego, others)))
+    return out["action_mask"].tolist()
+
+
+def test_an_empty_road_allows_every_action():
+    assert mask() == [True, True, True]
+    assert mask(num_actions=5) == [True] * 5
+
+
+def test_no_lane_change_off_the_road():
+    assert mask(ego=(0.0, 0.0, 25.0)) == [False, True, True]  # leftmost lane
+    assert mask(ego=(0.0, 8.0, 25.0)) == [True, True, False]  # rightmost lane
+    assert mask(ego=(0.0, 0.0, 25.0), lanes=1) == [False, True, False]
+
+
+def test_a_car_alongside_in_the_target_lane_masks_the_change():
+    assert mask([(2.0, -4.0, 0.0)]) == [False, True, True]  # alongside, left lane
+    assert mask([(-3.0, 4.0, 0.0)]) == [True, True, False]  # overlapping from behind, right
+    # a car straddling the left and middle lanes (centre 2.5 m to the left) counts for the left
+    assert mask([(3.0, -2.5, 0.0)]) == [False, True, True]
+
+
+def test_short_gaps_ahead_and_behind_in_the_target_lane():
+    # leader 20 m ahead in the left lane, 10 m/s slower: TTC (20 - 5) / 10 = 1.5 s < 3 s
+    assert mask([(20.0, -4.0, -10.0)]) == [False, True, True]
+    # the same leader driving away: TTC infinite, headway 15 / 25 = 0.6 s >= 0.5 s
+    assert mask([(20.0, -4.0, 5.0)]) == [True, True, True]
+    # follower 15 m behind in the right lane, 5 m/s faster: TTC (15 - 5) / 5 = 2 s < 3 s
+    assert mask([(-15.0, 4.0, 5.0)]) == [True, True, False]
+    # the same follower slower than the ego: safe
+    assert mask([(-15.0, 4.0, -5.0)]) == [True, True, True]
+    # a slow follower very close behind: gap 1 m over its 20 m/s = 0.05 s headway < 0.5 s
+    assert mask([(-6.0, 4.0, -5.0)]) == [True, True, False]
+    # thresholds are arguments
+    # (a follower 25 m behind, 5 m/s faster: TTC 4 s, headway 20 / 30 = 0.67 s)
+    assert mask([(-25.0, 4.0, 5.0)]) == [True, True, True]
+    assert mask([(-25.0, 4.0, 5.0)], min_rear_ttc=5.0) == [True, True, False]
+
+
+def test_cars_in_the_ego_lane_do_not_mask_lane_changes_and_faster_needs_room():
+    close_slow_leader = [(15.0, 0.0, -5.0)]  # TTC (15 - 5) / 5 = 2 s
+    assert mask(close_slow_leader) == [True, True, True]
+    assert mask(close_slow_leader, num_actions=5) == [True, True, True, False, True]
+    assert mask([(60.0, 0.0, -5.0)], num_actions=5) == [True] * 5  # TTC 11 s
+
+
+def test_batched_scenes_give_each_scene_its_mask():
+    scenes = [
+        ((0.0, 4.0, 25.0), [(2.0, -4.0, 0.0)]),
+        ((0.0, 4.0, 25.0), []),
+        ((0.0, 8.0, 25.0), [(-15.0, -4.0, 5.0)]),  # rightmost lane; fast follower in the middle
+    ]
+    batch = torch.stack([kinematics(ego, others) for ego, others in scenes]).reshape(3, 1, 10, 5)
+    out = SafetyShield(lanes_count=3)(TensorDict(observation=batch, batch_size=[3, 1]))
+    assert out["action_mask"].shape == (3, 1, 3)
+    assert out["action_mask"][:, 0].tolist() == [
+        [False, True, True],
+        [True, True, True],
+        [False, True, False],
+    ]
+
+
+def test_bad_arguments_are_value_errors():
+    with pytest.raises(ValueError, match="min_front_ttc=-1"):
+        SafetyShield(lanes_count=3, min_front_ttc=-1)
+    with pytest.raises(ValueError, match="num_actions=4"):
+        SafetyShield(lanes_count=3, num_actions=4)
+
+
+@pytest.mark.parametrize("actions", ["lateral", "meta"])
+def test_live_no_masked_action_is_ever_taken(compose_config, actions):
+    """Dense traffic, epsilon 1 (uniform among allowed actions), the random warm-up actions of the
+    env (ActionMask) and the greedy actor: every action taken is allowed by the step's mask, and
+    the shield does mask actions in this traffic."""
+    from safelane.trainer import make_parts
+
+    cfg = compose_config(
+        "experiment=smoke",
+        "shield=ttc",
+        f"env.actions={actions}",
+        "env.vehicles_count=30",
+        "env.vehicles_density=2.0",
+        "env.duration=30",
+    )
+    parts = make_parts(cfg)
+    env = parts.env
+    try:
+        rollouts = [
+            env.rollout(150, parts.policy, break_when_any_done=False),  # exploration, eps 1
+            env.rollout(150, break_when_any_done=False),  # the env's random actions
+            env.rollout(150, parts.actor, break_when_any_done=False),  # greedy
+        ]
+    finally:
+        env.close()
+        parts.eval_env.close()
+    masked = 0
+    for rollout in rollouts:
+        taken, allowed = rollout["action"].bool(), rollout["action_mask"]
+        assert not (taken & ~allowed).any(), "a masked action was taken"
+        masked += int((~allowed).sum())
+    assert masked > 20, "the scenario is meant to make the shield mask actions"
