@@ -6,6 +6,10 @@ Loading the old file runs pickle, which can execute code: convert only files you
 runs). The new file (default: ``OLD.agent.pt`` beside it) holds the agent only (weights, target
 network, config) and loads with ``torch.load(weights_only=True)``; ``evaluate.py`` and
 ``safelane.load_policy`` read it. A 0.1 run cannot be resumed from it: start a new run.
+
+0.1's observation had a bug, fixed since: every vehicle's longitudinal offset reached the network
+as 0. A converted agent sees the offsets now, so it drives differently from how it was trained:
+conversion keeps old agents loadable and inspectable; retrain them for figures.
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ _MLP = "safelane.networks.MLPQNetwork"
 
 def convert_config(old: dict) -> dict:
     """A 0.1 config in today's layout: ``eval`` -> ``greedy_eval``, ``agent.hidden_sizes`` ->
-    ``agent.network``, no shield, and the constant target speed it was trained with."""
+    ``agent.network``, no shield, the constant target speed and the observation scales it was
+    trained with."""
     config = copy.deepcopy(old)
     if "eval" in config and "greedy_eval" not in config:
         config["greedy_eval"] = config.pop("eval")
@@ -32,7 +37,13 @@ def convert_config(old: dict) -> dict:
     if "network" not in agent:
         agent["network"] = {"_target_": _MLP, "hidden_sizes": list(agent.pop("hidden_sizes"))}
     config.setdefault("shield", {})
-    config["env"].setdefault("longitudinal", "fixed")  # 0.1 agents held a constant target speed
+    env = config["env"]
+    env.setdefault("longitudinal", "fixed")  # 0.1 agents held a constant target speed
+    # 0.1 scaled y by the road's width (4 m x lanes_count) and x, speeds by 100 m, 40 m/s
+    env.setdefault(
+        "observation_scales",
+        {"x_scale": 100.0, "y_scale": 4.0 * int(env["lanes_count"]), "speed_scale": 40.0},
+    )
     return config
 
 
@@ -103,7 +114,9 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 2
-    print(f"wrote {new}")
+    print(
+        f"wrote {new} (0.1 agents were trained without the other vehicles' x offsets: retrain for figures)"
+    )
     return 0
 
 

@@ -121,6 +121,15 @@ def validate_env(cfg: Mapping[str, Any]) -> None:
         ">= 2 (the ego and one other)",
         integer=True,
     )
+    from safelane.transforms import NormalizeKinematics
+
+    scales = _get(cfg, "env.observation_scales")
+    _build(
+        "env.observation_scales.",
+        arguments(NormalizeKinematics, exclude=("features", "in_key", "out_key", "flatten")),
+        scales,
+        lambda: NormalizeKinematics(**scales),
+    )
     features = _get(cfg, "env.features")
     _build(
         "env.features.",
@@ -211,10 +220,17 @@ def validate_shield(cfg: Mapping[str, Any]) -> None:
         shield_class = get_class(target_class)
     except Exception:
         raise ConfigError(f"shield._target_={target_class!r} is not an importable class") from None
+    from safelane.env import num_actions
+
     allowed = ["_target_", *arguments(shield_class, exclude=("lanes_count", "num_actions"))]
-    for key in shield:
-        if key not in allowed:
-            raise ConfigError(f"shield.{key} is not a known setting: must be one of {allowed}")
+    kwargs = {k: v for k, v in shield.items() if k != "_target_"}
+    lanes, actions = int(_get(cfg, "env.lanes_count")), num_actions(_get(cfg, "env.actions"))
+    _build(
+        "shield.",
+        allowed,
+        shield,
+        lambda: shield_class(lanes_count=lanes, num_actions=actions, **kwargs),
+    )
 
 
 def validate_agent_config(cfg: Mapping[str, Any]) -> None:

@@ -227,13 +227,15 @@ BAD_INPUTS = [
     ("+env.features.lane_width=0", "env.features.lane_width"),
     ("env.longitudinal=warp", "env.longitudinal"),
     ("env.idm_target_speed=0", "env.idm_target_speed"),
+    ("env.observation_scales.y_scale=0", "env.observation_scales.y_scale"),
+    ("shield=ttc shield.min_front_ttc=-1", "shield.min_front_ttc"),
 ]
 
 
 @pytest.mark.parametrize("override, key", BAD_INPUTS)
 def test_bad_input_fails_fast_with_one_line(tmp_path, override, key):
     run_dir = tmp_path / "run"
-    args = [override, "agent.eps_start=0.5"] if "eps_end" in override else [override]
+    args = [override, "agent.eps_start=0.5"] if "eps_end" in override else override.split()
     out = train(run_dir, *args, timeout=60)
     assert out.returncode == 2, out.stderr
     message = out.stderr.strip()
