@@ -9,23 +9,12 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import REPO_ROOT
+from conftest import REPO_ROOT, run_script
 
 from safelane import load_agent, load_policy
 from safelane.checkpoint import FORMAT_VERSION, CheckpointError, CheckpointManager
 
 SMOKE = ["experiment=smoke", "progress_bar=false"]
-
-
-def run_script(script, *args, timeout=300):
-    return subprocess.run(
-        [sys.executable, str(REPO_ROOT / script), *args],
-        capture_output=True,
-        text=True,
-        cwd=REPO_ROOT,
-        env=dict(os.environ, SDL_VIDEODRIVER="dummy"),
-        timeout=timeout,
-    )
 
 
 @pytest.fixture(scope="module")

@@ -2,13 +2,10 @@
 
 import doctest
 import inspect
-import os
-import subprocess
-import sys
 
 import pytest
 import torch
-from conftest import REPO_ROOT
+from conftest import run_script
 
 import safelane.networks.attention
 from safelane.networks import EgoAttentionQNetwork
@@ -154,15 +151,6 @@ def test_the_docstring_example_runs():
 
 
 # -- end to end: train.py, the checkpoint, load_policy, evaluate.py ---------------------------------
-def run_script(script, *args):
-    return subprocess.run(
-        [sys.executable, str(REPO_ROOT / script), *args],
-        capture_output=True,
-        text=True,
-        cwd=REPO_ROOT,
-        env=dict(os.environ, SDL_VIDEODRIVER="dummy"),
-        timeout=300,
-    )
 
 
 def test_train_load_policy_and_evaluate_with_the_attention_network(tmp_path):
