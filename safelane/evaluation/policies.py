@@ -1,7 +1,10 @@
 """Rule-based baselines that need no training, as TorchRL policies (TensorDict in, ``action`` out).
 
-Both use the lateral actions' indices, which are the same in highway-env's ``lateral`` (3) and
-``meta`` (5) action sets: 0 = change to the left lane, 1 = keep lane, 2 = change to the right lane.
+``keep_lane`` and ``mobil`` choose lanes at the speed highway-env's controller holds; they use the
+lateral actions' indices, which are the same in highway-env's ``lateral`` (3) and ``meta`` (5)
+action sets: 0 = change to the left lane, 1 = keep lane, 2 = change to the right lane.
+``idm_mobil`` is the reference driver that can brake: the ego is driven by highway-env's own
+IDM + MOBIL model, as its traffic is.
 """
 
 from __future__ import annotations
@@ -68,4 +71,64 @@ class MobilPolicy:
         return tensordict
 
 
-RULE_POLICY_CLASSES = {"keep_lane": KeepLanePolicy, "mobil": MobilPolicy}
+def idm_vehicle_class(highway) -> type:
+    """The class highway-env's IDM traffic has in ``highway``: ``IDMVehicle``, or, in SafeLane's
+    fast simulation, the accelerated subclass the fast env swaps in for it
+    (:data:`safelane.sim.vehicles.FAST_VEHICLE_CLASSES`)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from safelane.sim import FastHighwayEnv, FastHighwayEnvFast
+    from safelane.sim.vehicles import FAST_VEHICLE_CLASSES
+
+    if isinstance(highway, (FastHighwayEnv, FastHighwayEnvFast)):
+        return FAST_VEHICLE_CLASSES.get(IDMVehicle, IDMVehicle)
+    return IDMVehicle
+
+
+class IdmMobilPolicy:
+    """The reference driver (``rule_idm_mobil``): the ego driven exactly as highway-env drives its
+    other vehicles, by IDM (speed: accelerates, brakes) and MOBIL (lane changes).
+
+    At the first decision of every episode (right after the reset), the ego is replaced, in
+    ``road.vehicles`` (same position in the list) and as the env's controlled vehicle, by
+    ``IDMVehicle.create_from(ego)``: the same position, heading, speed (25 m/s), target lane and
+    target speed (25 m/s), IDM/MOBIL parameters at the class defaults (``DELTA`` = 4, not drawn from
+    the road's RNG, so the seeded traffic is the same as every other agent's). In SafeLane's fast
+    simulation its class is then swapped for the fast IDM class, exactly as the fast env does for
+    its traffic (:func:`idm_vehicle_class`). The env is told not to forward actions to the ego
+    (highway-env's ``manual_control``), so ``road.act()`` calls the ego's ``act()`` once per
+    simulation frame, like every other vehicle's; the action this policy writes is ignored.
+    """
+
+    def __init__(self, env: EnvBase):
+        self.env = env
+        highway = gym_env(env).unwrapped
+        highway.config["manual_control"] = True  # the env never forwards an action to the ego
+        self.idm_class = idm_vehicle_class(highway)
+        self.action = one_hot_action(env, KEEP_LANE)
+
+    def take_over(self) -> None:
+        """Replace the env's ego by an IDM vehicle, once per episode."""
+        from highway_env.vehicle.behavior import IDMVehicle
+
+        highway = gym_env(self.env).unwrapped
+        ego = highway.vehicle
+        if ego is None or isinstance(ego, IDMVehicle):
+            return  # already driven by IDM/MOBIL this episode
+        idm = IDMVehicle.create_from(ego)
+        idm.__class__ = self.idm_class  # a no-op on the stock simulation
+        road = highway.road
+        road.vehicles[road.vehicles.index(ego)] = idm
+        highway.controlled_vehicles[highway.controlled_vehicles.index(ego)] = idm
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self.take_over()
+        tensordict.set("action", self.action.clone())
+        return tensordict
+
+
+RULE_POLICY_CLASSES = {
+    "keep_lane": KeepLanePolicy,
+    "mobil": MobilPolicy,
+    "idm_mobil": IdmMobilPolicy,
+}
