@@ -1,4 +1,5 @@
-"""Parts of the evaluation that need no trained agent: the IDM + MOBIL reference driver."""
+"""Parts of the evaluation that need no trained agent: run grouping and names, the IDM + MOBIL
+reference driver."""
 
 import warnings
 
@@ -29,6 +30,30 @@ def quiet_env(*args, **kwargs):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return make_env(*args, **kwargs)
+
+
+# -- which runs are one agent ---------------------------------------------------------------------
+def test_group_names_add_the_keys_that_differ_within_an_experiment_name(compose_config):
+    from safelane.evaluation.groups import agent_settings, distinct_names
+
+    configs = [
+        compose_config("experiment=smoke", "reward=adaptive"),
+        compose_config("experiment=smoke", "reward=static"),
+        compose_config("experiment=smoke", "reward=static", "agent.lr=0.01"),
+        compose_config("experiment=baseline"),
+    ]
+    settings = [agent_settings(dict(c)) for c in configs]
+    names = distinct_names([s["experiment_name"] for s in settings], settings)
+    # reward.name stands for the reward group's other differing keys; lr differs on its own
+    assert names == [
+        "smoke [agent.lr=0.001, reward.name=adaptive]",
+        "smoke [agent.lr=0.001, reward.name=static]",
+        "smoke [agent.lr=0.01, reward.name=static]",
+        "baseline",
+    ]
+    # keys that do not change the agent are not part of its identity
+    same = agent_settings(dict(compose_config("experiment=smoke", "seed=3", "env.fast_sim=false")))
+    assert same == settings[0]
 
 
 # -- the IDM + MOBIL reference driver --------------------------------------------------------------
