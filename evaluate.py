@@ -1,5 +1,8 @@
 """Evaluate trained agents on unseen traffic: ``python evaluate.py checkpoint=<.pt> | sweep_dir=<dir>``.
 
+Prints the headline scenario's table (stock highway-v0 by default) first, then the grid's agents x
+metrics table; ``video=N`` also records N headline episodes of each agent as MP4.
+
 Bad input (missing or corrupt checkpoint, a size mismatch, an empty grid or sweep...) prints one
 line ``error: <message>`` on stderr and exits with code 2.
 """
@@ -55,11 +58,18 @@ def env_settings() -> list[str]:
     return list(compose("config").env)
 
 
+def feature_settings() -> list[str]:
+    """``eval.features`` may set any SafetyFeatures setting of ``env.features``."""
+    from safelane.validation import feature_settings
+
+    return feature_settings()
+
+
 if __name__ == "__main__":
     preflight(
         sys.argv[1:],
         "evaluate",
         validate_composed,
-        open_groups={"eval.env_overrides": env_settings},
+        open_groups={"eval.env_overrides": env_settings, "eval.features": feature_settings},
     )
     main()

@@ -1,6 +1,7 @@
 # python evaluate.py checkpoint=outputs/full/seed0/<time>/checkpoints/checkpoint_5000.pt
 # python evaluate.py sweep_dir=multirun/<time>            # every run of a training sweep
 # python evaluate.py sweep_dir=multirun/<time> eval=smoke  # a tiny grid (tests)
+# python evaluate.py sweep_dir=multirun/<time> video=2     # and 2 MP4s per agent (headline scenario)
 defaults:
   - eval: default
   - metrics: default      # the same safety-count thresholds for every agent (conf/metrics/)
@@ -10,6 +11,8 @@ checkpoint: null          # one checkpoint_<frames>.pt ...
 sweep_dir: null           # ... or a training sweep: the latest checkpoint of every run below it
 output_dir: ${hydra:runtime.output_dir}  # episodes.csv, report.md and the plots go here
 include_rule_based: true  # also evaluate the rule-based baselines of eval.rule_policies
+video: 0                  # record the first N headline-scenario episodes of each agent as MP4
+                          # (videos/ in the output; needs pip install -e ".[video]")
 
 hydra:
   run:

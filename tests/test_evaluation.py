@@ -1,6 +1,8 @@
 """evaluate.py and safelane.evaluation: metrics on hand-checked episodes, seed disjointness,
-reports from real checkpoints, reproducibility, and one-line errors for bad input."""
+reports from real checkpoints (groups, headline scenario, seed-level intervals, the reference
+driver, feature horizons, videos), reproducibility, and one-line errors for bad input."""
 
+import copy
 import os
 import shutil
 import subprocess
@@ -8,6 +10,7 @@ import sys
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 import pandas as pd
 import pytest
 import torch
@@ -34,7 +37,20 @@ TABLE = episode_metrics(METRICS)
 STEP = 1.0  # seconds per decision of the smoke env (policy_frequency 1 Hz)
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PLOTS = ["learning_curves", "collision_vs_density", "ttc_vs_density", "training_blocks"]
-ID_COLUMNS = ["group", "training_seed", "checkpoint", "density", "vehicles", "lanes", "eval_seed"]
+ID_COLUMNS = [
+    "group",
+    "training_seed",
+    "checkpoint",
+    "scenario",
+    "env_id",
+    "density",
+    "vehicles",
+    "lanes",
+    "eval_seed",
+    "video",
+]
+ADAPTIVE, STATIC = "smoke [reward.name=adaptive]", "smoke [reward.name=static]"
+RULES = ["rule_idm_mobil", "rule_keep_lane", "rule_mobil"]
 
 
 def run_script(script, *args, timeout=300):
@@ -51,19 +67,32 @@ def run_script(script, *args, timeout=300):
 
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory):
-    """Two tiny agents (groups a and b), two training seeds each, from one train.py sweep."""
+    """Two tiny agents with the same experiment_name that differ in their reward, two training
+    seeds each, from one train.py sweep (run dirs named by job number)."""
     sweep_dir = tmp_path_factory.mktemp("sweep")
     out = run_script(
         "train.py",
         "-m",
         "experiment=smoke",
-        "experiment_name=a,b",
+        "reward=adaptive,static",
         "seed=0,1",
         f"hydra.sweep.dir={sweep_dir}",
+        "hydra.sweep.subdir=${hydra.job.num}",
         timeout=600,
     )
     assert out.returncode == 0, out.stderr
     return sweep_dir
+
+
+def checkpoint_of(sweep: Path, reward: str = "adaptive", seed: int = 0) -> Path:
+    """The sweep's checkpoint of the run with this reward and seed."""
+    from safelane.checkpoint import load_agent
+
+    for path in sorted(sweep.rglob("checkpoint_60.pt")):
+        config = load_agent(path).config
+        if config["reward"]["name"] == reward and config["seed"] == seed:
+            return path
+    raise AssertionError(f"no run with reward {reward} and seed {seed} in {sweep}")
 
 
 @pytest.fixture(scope="module")
@@ -185,8 +214,9 @@ def test_mobil_baseline_drives(smoke_cfg):
 # -- seeds ------------------------------------------------------------------------------------------
 def test_evaluation_seeds_never_overlap_training_seeds(compose_config):
     grid = compose_config("eval=default", config_name="evaluate").eval
-    seeds = evaluation_seeds(grid)
-    assert len(seeds) == grid.episodes_per_cell
+    seeds = evaluation_seeds(grid)  # every seed of the grid cells and the scenarios
+    assert len(seeds) == max(grid.episodes_per_cell, grid.episodes_per_scenario)
+    assert evaluation_seeds(grid, grid.episodes_per_cell) == seeds[: grid.episodes_per_cell]
     offset = compose_config().greedy_eval.seed_offset  # the in-training greedy episodes' offset
     for seed in range(0, 100_000, 7):
         train = {"seed": seed, "greedy_eval": {"seed_offset": offset}}
@@ -202,36 +232,83 @@ def test_evaluation_seeds_never_overlap_training_seeds(compose_config):
 def test_sweep_evaluation_writes_reports_and_plots(sweep_evaluation):
     out_dir, out = sweep_evaluation
     episodes = pd.read_csv(out_dir / "episodes.csv")
-    # 4 trained agents + 2 rule-based baselines, 1 cell, 2 episodes each
-    assert len(episodes) == 12
-    assert sorted(episodes["group"].unique()) == ["a", "b", "rule_keep_lane", "rule_mobil"]
+    # 4 trained agents + 3 rule-based baselines; 2 scenarios + 1 grid cell, 2 episodes each
+    assert len(episodes) == 7 * 3 * 2
+    assert sorted(episodes["group"].unique()) == sorted([ADAPTIVE, STATIC, *RULES])
     trained = episodes[~episodes["group"].str.startswith("rule_")]
     assert set(zip(trained["group"], trained["training_seed"], strict=True)) == {
-        ("a", 0),
-        ("a", 1),
-        ("b", 0),
-        ("b", 1),
+        (ADAPTIVE, 0),
+        (ADAPTIVE, 1),
+        (STATIC, 0),
+        (STATIC, 1),
     }
-    assert set(episodes["eval_seed"]) == {1_000_000, 1_000_001}
+    # every agent meets the same seeds in every scenario and cell
+    for _, rows in episodes.groupby(["group", "training_seed", "scenario"], dropna=False):
+        assert sorted(rows["eval_seed"]) == [1_000_000, 1_000_001]
+    assert set(episodes["scenario"]) == {"highway-v0", "highway-fast-v0", "grid"}
     assert {"collision", "env_return", "mean_speed", "ttc_violations_1.5s", "min_ttc"} <= set(
         episodes.columns
     )
     assert set(episodes["collision"]) <= {0.0, 1.0}
     report = (out_dir / "report.md").read_text()
-    assert "| a | 4 | 2 training seeds |" in report
+    assert f"| {ADAPTIVE} | 2 | 4 | 2 training seeds |" in report
     assert "rule_keep_lane" in report and "not comparable" in report
     assert "Collision rate per density" in report and "Table 1 analogue" in report
-    assert "| agent |" in out.stdout  # the table is printed
+    assert "| agent |" in out.stdout  # the tables are printed
     for name in PLOTS:
         path = out_dir / f"{name}.png"
         assert path.read_bytes()[:8] == PNG_SIGNATURE, name
         image = matplotlib.image.imread(path)
         assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
-    assert not [p for p in out_dir.iterdir() if p.name.startswith(".report-")]
+    assert not [p for p in out_dir.iterdir() if p.name.startswith((".report-", ".videos-"))]
+    # video=0 (the default) records nothing
+    assert not (out_dir / "videos").exists() and episodes["video"].isna().all()
+
+
+def test_runs_are_grouped_by_config_not_by_experiment_name(sweep_evaluation):
+    """The sweep's four runs share experiment_name 'smoke'; the two rewards are two agents, each
+    with its two seeds, named by the key in which they differ."""
+    out_dir, _ = sweep_evaluation
+    episodes = pd.read_csv(out_dir / "episodes.csv")
+    for group in (ADAPTIVE, STATIC):
+        rows = episodes[episodes["group"] == group]
+        assert sorted(rows["training_seed"].unique()) == [0, 1]
+        assert len(rows["checkpoint"].unique()) == 2
+    report = (out_dir / "report.md").read_text()
+    assert f"| {ADAPTIVE} | 2 |" in report and f"| {STATIC} | 2 |" in report
+
+
+def test_headline_is_stock_highway_v0_printed_first_with_seed_level_rates(sweep_evaluation):
+    out_dir, out = sweep_evaluation
+    episodes = pd.read_csv(out_dir / "episodes.csv")
+    headline = episodes[episodes["scenario"] == "highway-v0"]
+    assert set(headline["env_id"]) == {"highway-v0"}
+    assert set(headline["lanes"]) == {4} and set(headline["vehicles"]) == {50}
+    assert set(headline["group"]) == {ADAPTIVE, STATIC, *RULES}
+    printed = out.stdout
+    assert printed.index("Headline: `highway-v0`") < printed.index("Whole grid")
+    table = printed[printed.index("Headline") : printed.index("Whole grid")]
+    header = next(line for line in table.splitlines() if line.startswith("| agent |"))
+    for column in (
+        "collision rate",
+        "per-seed collision rates",
+        "seed-level 95% (bootstrap over seeds)",
+        "pooled 95% (Wilson)",
+        "mean speed [m/s]",
+        "native return",
+    ):
+        assert f"| {column} |" in header, column
+    row = next(line for line in table.splitlines() if line.startswith(f"| {ADAPTIVE} |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    rates = headline[headline["group"] == ADAPTIVE].groupby("training_seed")["collision"].mean()
+    assert cells[4] == ", ".join(f"{r:.2f}" for r in rates)  # per-seed rates, seed 0 then 1
+    assert cells[5].startswith("**[")  # the seed-level interval is the one to quote
+    assert any(line.startswith("| rule_idm_mobil |") for line in table.splitlines())
+    assert "quote the **bold** interval" in table
 
 
 def test_same_checkpoint_twice_gives_identical_numbers(sweep, sweep_evaluation, tmp_path):
-    checkpoint = next(sweep.rglob("checkpoint_60.pt"))
+    checkpoint = checkpoint_of(sweep)
     runs = []
     for i in range(2):
         out = run_script(
@@ -244,13 +321,111 @@ def test_same_checkpoint_twice_gives_identical_numbers(sweep, sweep_evaluation, 
         assert out.returncode == 0, out.stderr
         runs.append(pd.read_csv(tmp_path / str(i) / "episodes.csv"))
     first, second = runs
-    assert len(first) == 2
+    assert len(first) == 6  # 2 scenarios + 1 grid cell, 2 episodes each
     pd.testing.assert_frame_equal(first, second)
     # the same episodes as in the sweep's evaluation: other agents do not change an agent's numbers
     in_sweep = pd.read_csv(sweep_evaluation[0] / "episodes.csv")
     in_sweep = in_sweep[in_sweep["checkpoint"] == str(checkpoint)].reset_index(drop=True)
     metric_columns = [c for c in first.columns if c not in ID_COLUMNS]
     pd.testing.assert_frame_equal(first[metric_columns], in_sweep[metric_columns])
+
+
+def test_metrics_use_the_evaluations_feature_horizons_for_every_agent(
+    sweep, compose_config, tmp_path
+):
+    """TTC and headway are capped at ``eval.features``' horizons whatever the agent's own
+    ``env.features``: the same policy recorded as trained with a 3 s TTC horizon gets the same
+    metrics. Changing the evaluation's horizon changes the TTC metrics only: the policy's input
+    does not depend on it (the same episodes), only its shaped return (its own reward) may change."""
+    from omegaconf import OmegaConf
+
+    from safelane.checkpoint import load_agent
+    from safelane.evaluation.runner import Agent, evaluate_agents
+
+    state = load_agent(checkpoint_of(sweep))
+    own = Agent("own", 0, state.config, state.path, state)
+    short = copy.deepcopy(state.config)
+    short["env"]["features"]["ttc_horizon"] = 3.0  # its env.features as if trained with 3 s
+    shorter = Agent("short", 0, short, state.path, state)
+
+    def evaluate(*overrides):
+        cfg = compose_config("eval=smoke", *overrides, config_name="evaluate")
+        cfg = OmegaConf.to_container(cfg, resolve=False)
+        cfg.pop("output_dir")
+        frame = pd.DataFrame(evaluate_agents(cfg, [own, shorter], log=lambda *_: None))
+        return [
+            rows.drop(columns="group").reset_index(drop=True) for _, rows in frame.groupby("group")
+        ]
+
+    a, b = evaluate()
+    pd.testing.assert_frame_equal(a, b)
+    assert (a["min_ttc"] > 3.0).any()  # capped at the evaluation's 10 s, not the agent's 3 s
+    capped, _ = evaluate("eval.features.ttc_horizon=3.0")
+    assert (capped["min_ttc"] <= 3.0).all() and not capped["min_ttc"].equals(a["min_ttc"])
+    same = ["collision", "env_return", "distance", "length", "lane_changes", "unsafe_headway_1s"]
+    pd.testing.assert_frame_equal(capped[same], a[same])
+
+
+def test_video_records_the_first_headline_episodes(
+    sweep, sweep_evaluation, compose_config, tmp_path
+):
+    import imageio
+
+    from safelane.checkpoint import load_agent
+    from safelane.env import highway_config
+    from safelane.evaluation.runner import cell_env_config, scenario_cells
+    from safelane.evaluation.video import headless_viewer
+    from safelane.sim import make_highway
+
+    checkpoint = checkpoint_of(sweep)
+    out_dir = tmp_path / "video"
+    out = run_script(
+        "evaluate.py",
+        f"checkpoint={checkpoint}",
+        "eval=smoke",
+        "eval.rule_policies=[idm_mobil]",
+        "video=1",
+        f"hydra.run.dir={out_dir}",
+    )
+    assert out.returncode == 0, out.stderr
+    episodes = pd.read_csv(out_dir / "episodes.csv")
+    recorded = episodes[episodes["video"].notna()]
+    assert len(recorded) == 2  # the first headline episode of each agent
+    assert set(recorded["scenario"]) == {"highway-v0"} and set(recorded["eval_seed"]) == {1_000_000}
+    report = (out_dir / "report.md").read_text()
+    for row in recorded.itertuples():
+        path = out_dir / row.video
+        assert f"`{row.video}`" in report
+        reader = imageio.get_reader(path)
+        frames = reader.count_frames()
+        first = reader.get_data(0).astype(float)
+        reader.close()
+        # every 15 Hz simulation frame of the episode, and its first (MoviePy 1 repeats the last)
+        assert int(row.length) * 15 + 1 <= frames <= int(row.length) * 15 + 2, (path, frames)
+        assert first.shape[:2] == (150, 600) and first.std() > 10  # a drawn road, not black
+    # the video shows the episode that was played: the scene of the rollout's reset, not that of
+    # TorchRL's seeding reset before it
+    grid = compose_config("eval=smoke", config_name="evaluate").eval
+    config = load_agent(checkpoint).config
+    env_cfg = cell_env_config(
+        config["env"], scenario_cells(grid)[0], grid.env_overrides, grid.features
+    )
+    highway = make_highway(
+        "highway-v0", config=highway_config(env_cfg), fast_sim=True, render_mode="rgb_array"
+    )
+    headless_viewer(highway)
+    highway.reset(seed=1_000_000)
+    seeded = highway.render().astype(float)
+    highway.reset()
+    played = highway.render().astype(float)
+    highway.close()
+    assert np.abs(first - played).mean() < 0.5 * np.abs(first - seeded).mean()
+    # recording changes nothing: the metrics are those of the run without video
+    without = pd.read_csv(sweep_evaluation[0] / "episodes.csv")
+    without = without[without["checkpoint"] == str(checkpoint)].reset_index(drop=True)
+    trained = episodes[episodes["checkpoint"] == str(checkpoint)].reset_index(drop=True)
+    metric_columns = [c for c in trained.columns if c not in ID_COLUMNS]
+    pd.testing.assert_frame_equal(trained[metric_columns], without[metric_columns])
 
 
 # -- bad input --------------------------------------------------------------------------------------
@@ -261,7 +436,10 @@ def bad_inputs(sweep: Path, tmp: Path) -> dict[str, tuple[list[str], str]]:
     truncated.write_bytes(data[: len(data) // 2])
     corrupt.write_bytes(b"not a checkpoint" * 100)
     (tmp / "empty_sweep").mkdir()
-    seed0 = next(p for p in sweep.rglob("checkpoint_60.pt") if p.parts[-3] == "seed0")
+    seed0 = checkpoint_of(sweep, seed=0)
+    # the same run twice in one sweep: the same training config and seed
+    for copy_name in ("run", "run_copy"):
+        shutil.copytree(seed0.parent.parent, tmp / "twice" / copy_name)
     return {
         "missing": ([f"checkpoint={tmp / 'nope.pt'}"], "checkpoint not found"),
         "truncated": ([f"checkpoint={truncated}"], "corrupt or truncated"),
@@ -283,6 +461,11 @@ def bad_inputs(sweep: Path, tmp: Path) -> dict[str, tuple[list[str], str]]:
         ),
         "empty_grid": ([f"checkpoint={checkpoint}", "eval.densities=[]"], "eval.densities"),
         "seed_overlap": ([f"checkpoint={seed0}", "eval.seed_base=0"], "eval.seed_base"),
+        "same_config_and_seed": ([f"sweep_dir={tmp / 'twice'}"], "same training config and seed"),
+        "scenario_key": (
+            [f"checkpoint={checkpoint}", "+eval.scenarios.highway-v0.actions=meta"],
+            "eval.scenarios.highway-v0.actions",
+        ),
     }
 
 
@@ -300,6 +483,8 @@ def bad_inputs(sweep: Path, tmp: Path) -> dict[str, tuple[list[str], str]]:
         "zero_episodes",
         "empty_grid",
         "seed_overlap",
+        "same_config_and_seed",
+        "scenario_key",
     ],
 )
 def test_bad_input_exits_2_with_one_line(sweep, tmp_path, case):
@@ -312,5 +497,39 @@ def test_bad_input_exits_2_with_one_line(sweep, tmp_path, case):
     assert message in lines[0]
     assert "Traceback" not in out.stderr + out.stdout
     written = {p.name for p in out_dir.iterdir()} if out_dir.exists() else set()
-    assert not written & {"episodes.csv", "report.md", *(f"{n}.png" for n in PLOTS)}
+    assert not written & {"episodes.csv", "report.md", "videos", *(f"{n}.png" for n in PLOTS)}
+    assert not [name for name in written if name.startswith((".report-", ".videos-"))]
     shutil.rmtree(out_dir, ignore_errors=True)
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        (
+            "eval.scenarios.highway-v0.id=merge-v0",
+            "eval.scenarios.highway-v0.id='merge-v0' is unknown",
+        ),
+        ("~eval.scenarios.highway-v0.duration", "does not fix ['duration']"),
+        ("eval.scenarios.highway-v0.simulation_frequency=0", "simulation_frequency=0"),
+        ("eval.headline=nowhere", "eval.headline='nowhere' is not a scenario"),
+        ("eval.episodes_per_scenario=0", "eval.episodes_per_scenario=0"),
+        ("eval.features.ttc_horizon=-1", "ttc_horizon"),
+        ("+eval.features.lanes_count=3", "eval.features.lanes_count is not a known setting"),
+        ("eval.report.infeasible_above=1.5", "eval.report.infeasible_above"),
+        ("video=3", "more than the headline's eval.episodes_per_scenario=2"),
+        ("video=-1", "video=-1"),
+    ],
+)
+def test_bad_evaluation_settings_are_one_line_errors(compose_config, override, message):
+    """Checked before any env is built (evaluate.py prints them as ``error: ...``, exit code 2,
+    like the cases above)."""
+    from omegaconf import OmegaConf
+
+    from safelane.evaluation.config import validate_config
+
+    cfg = compose_config("eval=smoke", "checkpoint=x.pt", override, config_name="evaluate")
+    cfg = OmegaConf.to_container(cfg, resolve=False)
+    cfg.pop("output_dir")
+    with pytest.raises(EvaluationError) as error:
+        validate_config(cfg)
+    assert message in str(error.value) and "\n" not in str(error.value)

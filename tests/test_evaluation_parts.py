@@ -1,15 +1,21 @@
-"""Parts of the evaluation that need no trained agent: run grouping and names, the IDM + MOBIL
-reference driver."""
+"""Parts of the evaluation that need no trained agent: run grouping and names, seed-level
+intervals, named scenarios, the IDM + MOBIL reference driver, rule baselines per training env,
+the infeasible-cell flag."""
 
+import math
 import warnings
 
 import gymnasium as gym
 import numpy as np
+import pandas as pd
 import pytest
+from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
 from highway_env.vehicle.behavior import IDMVehicle
+from omegaconf import OmegaConf
 from torchrl.envs.utils import step_mdp
 
 from safelane.env import make_env
+from safelane.evaluation.metrics import bootstrap_interval, wilson_interval
 from safelane.evaluation.policies import KeepLanePolicy
 from safelane.evaluation.runner import run_episode
 from safelane.metrics import episode_metrics
@@ -54,6 +60,73 @@ def test_group_names_add_the_keys_that_differ_within_an_experiment_name(compose_
     # keys that do not change the agent are not part of its identity
     same = agent_settings(dict(compose_config("experiment=smoke", "seed=3", "env.fast_sim=false")))
     assert same == settings[0]
+
+
+# -- seed-level intervals --------------------------------------------------------------------------
+def episodes_frame(rates_per_seed, episodes=20, group="agent"):
+    rows = []
+    for seed, rate in enumerate(rates_per_seed):
+        crashes = round(rate * episodes)
+        rows += [
+            {"group": group, "training_seed": seed, "collision": float(i < crashes)}
+            for i in range(episodes)
+        ]
+    frame = pd.DataFrame(rows)
+    frame["training_seed"] = frame["training_seed"].astype("Int64")
+    return frame
+
+
+def test_seed_level_interval_resamples_training_seeds():
+    from safelane.evaluation.report import (
+        collision_cells,
+        seed_collision_rates,
+        seed_level_interval,
+    )
+
+    # two seeds that disagree completely: 40 pooled episodes look precise, the seeds do not
+    rows = episodes_frame([0.0, 1.0])
+    assert seed_collision_rates(rows).tolist() == [0.0, 1.0]
+    low, high = seed_level_interval(rows, REPORT)
+    assert (low, high) == bootstrap_interval([0.0, 1.0], 0.95, 2000, 0)
+    assert low == 0.0 and high == 1.0
+    w_low, w_high = wilson_interval(20, 40)
+    assert low < w_low and high > w_high  # the pooled interval is far too narrow here
+    rate, per_seed, seed_level, wilson = collision_cells(rows, REPORT)
+    assert (rate, per_seed) == ("0.50", "0.00, 1.00")
+    assert seed_level == "**[0.00, 1.00]**" and not wilson.startswith("**")  # quote the seed level
+    # one seed: only the pooled interval exists, and it is the one to quote
+    one = episodes_frame([0.25])
+    assert math.isnan(seed_level_interval(one, REPORT)[0])
+    rate, per_seed, seed_level, wilson = collision_cells(one, REPORT)
+    assert (rate, per_seed, seed_level) == ("0.25", "0.25", "n/a") and wilson.startswith("**")
+
+
+# -- named scenarios -------------------------------------------------------------------------------
+def test_scenarios_are_highway_envs_defaults_and_keep_the_agents_actions(compose_config, smoke_cfg):
+    from safelane.evaluation.config import SCENARIO_KEYS
+    from safelane.evaluation.runner import cell_env_config, scenario_cells
+
+    grid = compose_config("eval=default", config_name="evaluate").eval
+    assert grid.headline == "highway-v0"
+    for name, env_class in (("highway-v0", HighwayEnv), ("highway-fast-v0", HighwayEnvFast)):
+        defaults = env_class.default_config()
+        assert {k: grid.scenarios[name][k] for k in SCENARIO_KEYS if k != "id"} == {
+            k: defaults[k] for k in SCENARIO_KEYS if k != "id"
+        }, name
+    cells = scenario_cells(grid)
+    assert [c.scenario for c in cells] == ["highway-v0", "highway-fast-v0"]  # the headline first
+    # a highway-fast-v0 agent (smoke: 10 vehicles, 10 s, 5 Hz) on the stock highway-v0 traffic
+    env_cfg = cell_env_config(smoke_cfg.env, cells[0], {"fast_sim": True}, grid.features)
+    env = quiet_env(env_cfg, smoke_cfg.reward, METRICS)
+    highway = gym_env(env).unwrapped
+    assert isinstance(highway, HighwayEnv) and not isinstance(highway, HighwayEnvFast)
+    stock = HighwayEnv.default_config()
+    for key in ("lanes_count", "vehicles_count", "vehicles_density", "duration", "ego_spacing"):
+        assert highway.config[key] == stock[key], key
+    assert highway.config["simulation_frequency"] == 15 and highway.config["policy_frequency"] == 1
+    assert env.action_spec.shape[-1] == 3  # the agent's own (lateral) action set
+    assert highway.config["observation"]["vehicles_count"] == smoke_cfg.env.observation_vehicles
+    env.close()
 
 
 # -- the IDM + MOBIL reference driver --------------------------------------------------------------
@@ -140,3 +213,64 @@ def test_idm_mobil_brakes_where_a_held_speed_crashes(smoke_cfg):
     assert idm["collision"] == 0.0 and idm["length"] == 20
     assert idm["mean_speed"] < 15.0
     env.close()
+
+
+def test_cells_where_the_reference_driver_crashes_are_flagged():
+    from safelane.evaluation.report import cells_table
+
+    def cell(scenario, density, reference_rate, agent_rate, episodes=10):
+        rows = []
+        for group, rate in (("rule_idm_mobil", reference_rate), ("full", agent_rate)):
+            rows += [
+                {
+                    "group": group,
+                    "training_seed": None if group.startswith("rule_") else 0,
+                    "scenario": scenario,
+                    "density": density,
+                    "vehicles": round(20 * density),
+                    "lanes": 3,
+                    "collision": float(i < rate * episodes),
+                }
+                for i in range(episodes)
+            ]
+        return rows
+
+    episodes = pd.DataFrame(
+        cell("highway-v0", 1.0, 0.0, 0.3)
+        + cell("grid", 1.0, 0.1, 0.5)
+        + cell("grid", 2.0, 0.6, 0.9)
+    )
+    table, flagged = cells_table(episodes, dict(REPORT, infeasible_above=0.1))
+    assert flagged == ["density 2, 3 lanes (40 vehicles)"]
+    lines = table.splitlines()[2:]
+    assert [line.split(" | ")[0] for line in lines] == [
+        "| highway-v0 (20 vehicles)",  # scenarios first, then the grid
+        "| density 1, 3 lanes (20 vehicles)",
+        "| density 2, 3 lanes (40 vehicles)",
+    ]
+    assert "infeasible" in lines[-1] and "infeasible" not in "".join(lines[:-1])
+
+
+# -- rule baselines per training env ---------------------------------------------------------------
+def test_rule_baselines_are_built_per_distinct_training_env(compose_config):
+    from safelane.evaluation.runner import Agent, rule_agents
+
+    def trained(*overrides, seed=0):
+        cfg = OmegaConf.to_container(compose_config("experiment=smoke", *overrides), resolve=True)
+        return Agent(group="smoke", training_seed=seed, config=cfg)
+
+    lateral, meta = trained("env.actions=lateral"), trained("env.actions=meta")
+    same_env = trained("env.fast_sim=false", "env.features.ttc_horizon=5.0", seed=1)
+    rules = rule_agents(["keep_lane", "idm_mobil"], [lateral, meta, same_env])
+    assert [r.group for r in rules] == [
+        "rule_keep_lane [env.actions=lateral]",
+        "rule_keep_lane [env.actions=meta]",
+        "rule_idm_mobil [env.actions=lateral]",
+        "rule_idm_mobil [env.actions=meta]",
+    ]
+    for rule in rules:
+        env = quiet_env(rule.config["env"], rule.config["reward"], METRICS)
+        assert env.action_spec.shape[-1] == (5 if "meta" in rule.group else 3)
+        env.close()
+    # one training env (fast_sim and features do not matter to a rule): plain names
+    assert [r.group for r in rule_agents(["keep_lane"], [lateral, same_env])] == ["rule_keep_lane"]

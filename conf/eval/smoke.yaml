@@ -3,6 +3,12 @@ defaults:
   - default
   - _self_
 
+scenarios:
+  highway-v0:
+    duration: 4
+  highway-fast-v0:
+    duration: 4
+episodes_per_scenario: 2
 densities: [1.0]
 lanes: [3]
 episodes_per_cell: 2

@@ -2,10 +2,14 @@
 
 - :mod:`safelane.evaluation.config`: config checks, evaluation seeds and their disjointness from
   training seeds (no torch import: fast errors);
-- :mod:`safelane.evaluation.runner`: loads checkpoints, drives every agent over the grid;
-- :mod:`safelane.evaluation.metrics`: per-episode metrics, Wilson and bootstrap intervals;
+- :mod:`safelane.evaluation.groups`: which runs are one agent (config minus seed), group names;
+- :mod:`safelane.evaluation.runner`: loads checkpoints, drives every agent over the named
+  scenarios and the grid;
+- :mod:`safelane.evaluation.metrics`: Wilson and bootstrap intervals;
 - :mod:`safelane.evaluation.report`: ``episodes.csv``, ``report.md`` and the PNG plots;
-- :mod:`safelane.evaluation.policies`: rule-based baselines (keep lane, IDM/MOBIL).
+- :mod:`safelane.evaluation.policies`: rule-based baselines (keep lane, MOBIL lane changes, and
+  the reference driver: highway-env's IDM + MOBIL);
+- :mod:`safelane.evaluation.video`: MP4 videos of headline episodes (``video=N``).
 
 ``python evaluate.py`` is the entry point.
 """
@@ -16,14 +20,26 @@ __all__ = ["EvaluationError", "evaluate", "validate_config"]
 
 
 def evaluate(cfg, output_dir) -> str:
-    """Loads the agents of ``cfg``, evaluates them over the grid and writes the reports into
-    ``output_dir``; returns the agents x metrics Markdown table."""
+    """Loads the agents of ``cfg``, evaluates them over the scenarios and the grid and writes the
+    reports (and ``video=N`` videos) into ``output_dir``; returns what ``evaluate.py`` prints:
+    the headline scenario's table, then the grid's agents x metrics table."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
     from safelane.evaluation.report import write_reports
     from safelane.evaluation.runner import evaluate_agents, load_agents, rule_agents
 
     validate_config(cfg)
     agents = load_agents(cfg.get("checkpoint"), cfg.get("sweep_dir"))
     if cfg.get("include_rule_based"):
-        agents += rule_agents(cfg["eval"].get("rule_policies") or [], agents[0])
-    rows = evaluate_agents(cfg, agents)
-    return write_reports(rows, agents, cfg, output_dir)
+        policies = cfg["eval"].get("rule_policies") or []
+        agents += rule_agents(policies, agents, cfg["eval"].get("env_overrides"))
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    videos = Path(tempfile.mkdtemp(prefix=".videos-", dir=output_dir))  # moved in with the reports
+    try:
+        rows = evaluate_agents(cfg, agents, video_dir=videos)
+        return write_reports(rows, agents, cfg, output_dir, videos=videos)
+    finally:
+        shutil.rmtree(videos, ignore_errors=True)

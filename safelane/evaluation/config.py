@@ -2,10 +2,25 @@
 
 from __future__ import annotations
 
+import importlib.util
 from collections.abc import Iterable, Mapping
 from typing import Any
 
 from safelane.evaluation.policies import RULE_POLICY_CLASSES
+
+GRID = "grid"  # the ``scenario`` column of a density x lanes grid cell's episodes
+
+#: The env keys a named scenario (``eval.scenarios.<name>``) fixes, all of them: the stock env id
+#: and its traffic. Every other env key (action set, observation, safety features) is the agent's.
+SCENARIO_KEYS = (
+    "id",
+    "lanes_count",
+    "vehicles_count",
+    "vehicles_density",
+    "duration",
+    "policy_frequency",
+    "simulation_frequency",
+)
 
 
 class EvaluationError(ValueError):
@@ -17,6 +32,88 @@ def _ints(name: str, values: Any) -> list[int]:
         return [int(v) for v in values]
     except (TypeError, ValueError):
         raise EvaluationError(f"{name}={values!r} must be a list of integers") from None
+
+
+def _positive_int(name: str, value: Any) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+        raise EvaluationError(f"{name}={value!r} must be a positive integer")
+    return value
+
+
+def _number(name: str, value: Any, ok, allowed: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not ok(value):
+        raise EvaluationError(f"{name}={value!r} must be {allowed}")
+    return float(value)
+
+
+def validate_scenarios(grid: Mapping[str, Any]) -> None:
+    """``eval.scenarios``: each fixes every key of :data:`SCENARIO_KEYS`, with valid values;
+    ``eval.headline`` names one of them (or is null)."""
+    from safelane.env import ENV_IDS
+
+    scenarios = grid.get("scenarios") or {}
+    if not isinstance(scenarios, Mapping):
+        raise EvaluationError(f"eval.scenarios={scenarios!r} must map scenario names to env keys")
+    for name, scenario in scenarios.items():
+        where = f"eval.scenarios.{name}"
+        if name == GRID:
+            raise EvaluationError(f"{where}: 'grid' names the density x lanes grid's cells")
+        if not isinstance(scenario, Mapping):
+            raise EvaluationError(f"{where}={scenario!r} must map env keys to values")
+        unknown = sorted(set(scenario) - set(SCENARIO_KEYS))
+        if unknown:
+            raise EvaluationError(
+                f"{where}.{unknown[0]} is not a scenario key: a scenario fixes {list(SCENARIO_KEYS)} "
+                "(the agent keeps its own action set, observation and features)"
+            )
+        missing = [key for key in SCENARIO_KEYS if key not in scenario]
+        if missing:
+            raise EvaluationError(
+                f"{where} does not fix {missing}: a scenario fixes all of {list(SCENARIO_KEYS)}"
+            )
+        if scenario["id"] not in ENV_IDS:
+            raise EvaluationError(
+                f"{where}.id={scenario['id']!r} is unknown: must be one of {list(ENV_IDS)}"
+            )
+        _positive_int(f"{where}.lanes_count", scenario["lanes_count"])
+        count = scenario["vehicles_count"]
+        if not isinstance(count, int) or isinstance(count, bool) or count < 0:
+            raise EvaluationError(f"{where}.vehicles_count={count!r} must be an integer >= 0")
+        _number(f"{where}.vehicles_density", scenario["vehicles_density"], lambda v: v > 0, "> 0")
+        _positive_int(f"{where}.duration", scenario["duration"])
+        policy = _positive_int(f"{where}.policy_frequency", scenario["policy_frequency"])
+        simulation = _positive_int(
+            f"{where}.simulation_frequency", scenario["simulation_frequency"]
+        )
+        if simulation < policy:
+            raise EvaluationError(
+                f"{where}.simulation_frequency={simulation} must be >= its policy_frequency ({policy})"
+            )
+    if scenarios:
+        _positive_int("eval.episodes_per_scenario", grid.get("episodes_per_scenario"))
+    headline = grid.get("headline")
+    if headline is not None and headline not in scenarios:
+        raise EvaluationError(
+            f"eval.headline={headline!r} is not a scenario: must be one of {list(scenarios)} or null"
+        )
+
+
+def validate_features(grid: Mapping[str, Any]) -> None:
+    """``eval.features``: SafetyFeatures settings (as in ``env.features``) for every agent's metrics."""
+    from safelane.transforms import SafetyFeatures
+    from safelane.validation import feature_settings
+
+    features = grid.get("features") or {}
+    allowed = feature_settings()
+    for key in features:
+        if key not in allowed:
+            raise EvaluationError(
+                f"eval.features.{key} is not a known setting: must be one of {allowed}"
+            )
+    try:
+        SafetyFeatures(lanes_count=1, **dict(features))
+    except (TypeError, ValueError) as error:
+        raise EvaluationError(f"eval.features: {error}") from None
 
 
 def validate_config(cfg: Mapping[str, Any]) -> None:
@@ -31,9 +128,7 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
             f"give checkpoint or sweep_dir, not both (checkpoint={checkpoint}, sweep_dir={sweep_dir})"
         )
     grid = cfg["eval"]
-    episodes = grid.get("episodes_per_cell")
-    if not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1:
-        raise EvaluationError(f"eval.episodes_per_cell={episodes!r} must be a positive integer")
+    _positive_int("eval.episodes_per_cell", grid.get("episodes_per_cell"))
     densities = list(grid.get("densities") or [])
     if not densities:
         raise EvaluationError("eval.densities is empty: the evaluation grid has no cell")
@@ -45,6 +140,8 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         raise EvaluationError("eval.lanes is empty: the evaluation grid has no cell")
     if any(n < 1 for n in lanes):
         raise EvaluationError(f"eval.lanes={lanes} must hold positive lane counts")
+    validate_scenarios(grid)
+    validate_features(grid)
     _ints("eval.seed_base", [grid.get("seed_base")])
     for policy in grid.get("rule_policies") or []:
         if policy not in RULE_POLICY_CLASSES:
@@ -56,12 +153,57 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         raise EvaluationError(f"eval.report.confidence={report['confidence']} must be in (0, 1)")
     if int(report["block_episodes"]) < 1:
         raise EvaluationError(f"eval.report.block_episodes={report['block_episodes']} must be >= 1")
+    _number(
+        "eval.report.infeasible_above",
+        report.get("infeasible_above"),
+        lambda v: 0 <= v < 1,
+        "in [0, 1): the reference driver's collision rate above which a cell is flagged",
+    )
+    validate_video(cfg)
 
 
-def evaluation_seeds(grid: Mapping[str, Any]) -> list[int]:
-    """Episode ``i`` of every cell is seeded with ``seed_base + i``."""
+def validate_video(cfg: Mapping[str, Any]) -> None:
+    """``video=N``: N >= 0 episodes per agent recorded in the headline scenario."""
+    video = cfg.get("video", 0)
+    if not isinstance(video, int) or isinstance(video, bool) or video < 0:
+        raise EvaluationError(
+            f"video={video!r} must be an integer >= 0 (episodes recorded per agent)"
+        )
+    if video == 0:
+        return
+    grid = cfg["eval"]
+    if grid.get("headline") is None:
+        raise EvaluationError(
+            f"video={video} records the headline scenario, but eval.headline is null"
+        )
+    episodes = int(grid["episodes_per_scenario"])
+    if video > episodes:
+        raise EvaluationError(
+            f"video={video} is more than the headline's eval.episodes_per_scenario={episodes}"
+        )
+    if importlib.util.find_spec("moviepy") is None:
+        raise EvaluationError(
+            f"video={video} needs moviepy (gymnasium's RecordVideo writes MP4 with it): "
+            "pip install -e '.[video]'"
+        )
+
+
+def episodes_in(grid: Mapping[str, Any], scenario: str | None) -> int:
+    """Episodes per cell: ``episodes_per_scenario`` in a named scenario, ``episodes_per_cell`` in
+    a grid cell (``scenario`` None)."""
+    key = "episodes_per_cell" if scenario is None else "episodes_per_scenario"
+    return int(grid[key])
+
+
+def evaluation_seeds(grid: Mapping[str, Any], episodes: int | None = None) -> list[int]:
+    """Episode ``i`` of every cell and scenario is seeded with ``seed_base + i``. Without
+    ``episodes``: the seeds of the longest cell (every seed the evaluation uses)."""
+    if episodes is None:
+        episodes = int(grid["episodes_per_cell"])
+        if grid.get("scenarios"):
+            episodes = max(episodes, int(grid["episodes_per_scenario"]))
     base = int(grid["seed_base"])
-    return [base + i for i in range(int(grid["episodes_per_cell"]))]
+    return [base + i for i in range(int(episodes))]
 
 
 def training_seeds(train_cfg: Mapping[str, Any]) -> set[int]:

@@ -1,9 +1,13 @@
-"""Evaluation reports: ``episodes.csv``, ``report.md`` and PNG plots.
+"""Evaluation reports: ``episodes.csv``, ``report.md``, PNG plots and the videos' list.
 
-Statistics: the collision rate of a group pools its episodes, with a Wilson 95% interval; every
-other metric is a mean with a percentile-bootstrap 95% interval whose unit is the training seed
-(each seed's episodes are averaged first, then the seeds are resampled). A group with a single
-training seed, and the rule-based baselines, resample episodes instead; the tables say which.
+Statistics: a group's collision rate is given with its per-seed rates and two 95% intervals: the
+seed-level (cluster) bootstrap, which resamples training seeds (each seed's collision rate), and
+the pooled Wilson interval, which treats every episode as independent. The seed-level one is the
+one to quote when a group has >= 2 training seeds (episodes of one seed share its weights and are
+not independent); with one seed, and for the rule-based baselines, only the Wilson interval
+exists. Every other metric is a mean with a percentile-bootstrap 95% interval whose unit is the
+training seed (each seed's episodes averaged first); a group with a single training seed, and the
+rule-based baselines, resample episodes instead; the tables say which.
 """
 
 from __future__ import annotations
@@ -20,8 +24,11 @@ import numpy as np
 import pandas as pd
 
 from safelane import metrics as episode
+from safelane.evaluation.config import GRID
 from safelane.evaluation.metrics import bootstrap_interval, nanmean, wilson_interval
 from safelane.metrics import EpisodeMetric
+
+REFERENCE = "rule_idm_mobil"  # the reference driver: highway-env's IDM + MOBIL drives the ego
 
 PLOTS = (
     "learning_curves.png",
@@ -76,32 +83,167 @@ def mean_interval(
 
 
 def collision_interval(rows: pd.DataFrame, confidence: float) -> tuple[float, float, float]:
+    """Pooled collision rate of ``rows`` and its Wilson interval (episodes as independent)."""
     n = len(rows)
     k = int(rows[episode.COLLISION].sum())
     low, high = wilson_interval(k, n, confidence)
     return (k / n if n else math.nan), low, high
 
 
+def seed_collision_rates(rows: pd.DataFrame) -> pd.Series:
+    """Each training seed's collision rate (its episodes pooled), by seed; empty for rule-based
+    baselines."""
+    return rows.dropna(subset=["training_seed"]).groupby("training_seed")[episode.COLLISION].mean()
+
+
+def seed_level_interval(rows: pd.DataFrame, report_cfg: Mapping[str, Any]) -> tuple[float, float]:
+    """The seed-level (cluster) bootstrap interval of the collision rate: training seeds are
+    resampled, each contributing its collision rate; NaN with fewer than 2 seeds."""
+    rates = seed_collision_rates(rows).tolist()
+    if len(rates) < 2:
+        return (math.nan, math.nan)
+    return bootstrap_interval(
+        rates,
+        float(report_cfg["confidence"]),
+        int(report_cfg["bootstrap_resamples"]),
+        int(report_cfg["bootstrap_seed"]),
+    )
+
+
+def collision_cells(rows: pd.DataFrame, report_cfg: Mapping[str, Any]) -> list[str]:
+    """Table cells: collision rate, per-seed rates, seed-level interval, pooled Wilson interval;
+    the interval to quote in bold (seed-level with >= 2 seeds, else Wilson)."""
+    rate, w_low, w_high = collision_interval(rows, float(report_cfg["confidence"]))
+    per_seed = seed_collision_rates(rows)
+    s_low, s_high = seed_level_interval(rows, report_cfg)
+    seed_text = "n/a" if math.isnan(s_low) else f"[{s_low:.2f}, {s_high:.2f}]"
+    wilson_text = "n/a" if math.isnan(w_low) else f"[{w_low:.2f}, {w_high:.2f}]"
+    if math.isnan(s_low):
+        wilson_text = f"**{wilson_text}**"
+    else:
+        seed_text = f"**{seed_text}**"
+    rates = ", ".join(f"{r:.2f}" for r in per_seed.tolist()) or "n/a"
+    return [fmt(rate), rates, seed_text, wilson_text]
+
+
+def n_seeds(rows: pd.DataFrame) -> str:
+    seeds = rows["training_seed"].dropna().unique()
+    return str(len(seeds)) if len(seeds) else "—"
+
+
+COLLISION_HEADER = [
+    "collision rate",
+    "per-seed collision rates",
+    "seed-level {pct} (bootstrap over seeds)",
+    "pooled {pct} (Wilson)",
+]
+
+
 def summary_table(
     episodes: pd.DataFrame, metrics: Sequence[EpisodeMetric], report_cfg: Mapping[str, Any]
 ) -> str:
     """Markdown: agents x metrics, with intervals."""
-    confidence = float(report_cfg["confidence"])
-    header = ["agent", "episodes", "interval unit", *(m.label for m in metrics)]
+    pct = f"{float(report_cfg['confidence']):.0%}"
+    header = [
+        "agent",
+        "training seeds",
+        "episodes",
+        "interval unit",
+        *(h.format(pct=pct) for h in COLLISION_HEADER),
+        *(m.label for m in metrics if m.name != episode.COLLISION),
+    ]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for group in group_order(episodes):
         rows = episodes[episodes["group"] == group]
-        cells = [group, str(len(rows)), resampling_unit(rows)]
+        cells = [group, n_seeds(rows), str(len(rows)), resampling_unit(rows)]
+        cells += collision_cells(rows, report_cfg)
         for metric in metrics:
-            if metric.name == episode.COLLISION:
-                cells.append(fmt(*collision_interval(rows, confidence)))
-            else:
+            if metric.name != episode.COLLISION:
                 cells.append(fmt(*mean_interval(rows, metric.name, report_cfg)))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
+def headline_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> str:
+    """Markdown: the headline scenario's agents with collision rate, per-seed rates, both
+    intervals, mean speed and native return."""
+    pct = f"{float(report_cfg['confidence']):.0%}"
+    header = [
+        "agent",
+        "training seeds",
+        "episodes",
+        *(h.format(pct=pct) for h in COLLISION_HEADER),
+        "mean speed [m/s]",
+        "native return",
+    ]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for group in group_order(episodes):
+        rows = episodes[episodes["group"] == group]
+        cells = [group, n_seeds(rows), str(len(rows)), *collision_cells(rows, report_cfg)]
+        cells += [
+            fmt(*mean_interval(rows, m, report_cfg))
+            for m in (episode.MEAN_SPEED, episode.ENV_RETURN)
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def cell_label(rows: pd.DataFrame) -> str:
+    """A cell's name: its scenario, or ``density d, n lanes`` (vehicles) for a grid cell."""
+    scenario = rows["scenario"].iloc[0]
+    vehicles = "/".join(str(v) for v in sorted(rows["vehicles"].unique()))
+    if scenario != GRID:
+        return f"{scenario} ({vehicles} vehicles)"
+    return (
+        f"density {rows['density'].iloc[0]:g}, {rows['lanes'].iloc[0]} lanes ({vehicles} vehicles)"
+    )
+
+
+def cells_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> tuple[str, list[str]]:
+    """Markdown: collision rate per cell (scenarios, then grid cells) and agent (Wilson), with a
+    flag where the reference driver collides in more than ``infeasible_above`` of its episodes;
+    returns the table and the flagged cells' names."""
+    confidence = float(report_cfg["confidence"])
+    threshold = float(report_cfg["infeasible_above"])
+    groups = group_order(episodes)
+    reference = [g for g in groups if g.startswith(REFERENCE)]
+    header = ["cell", *groups, f"flag ({REFERENCE} collision rate > {threshold:g})"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    flagged = []
+    keys = episodes[["scenario", "density", "lanes"]].drop_duplicates()
+    scenarios = list(dict.fromkeys(keys["scenario"]))  # in evaluation order: the headline first
+    keys = keys.assign(
+        order=[scenarios.index(s) if s != GRID else len(scenarios) for s in keys["scenario"]]
+    )
+    keys = keys.sort_values(["order", "density", "lanes"], kind="stable")
+    for scenario, density, lanes in keys[["scenario", "density", "lanes"]].itertuples(index=False):
+        at = episodes[
+            (episodes["scenario"] == scenario)
+            & (episodes["density"] == density)
+            & (episodes["lanes"] == lanes)
+        ]
+        label = cell_label(at)
+        cells = [label]
+        for group in groups:
+            rows = at[at["group"] == group]
+            cells.append(fmt(*collision_interval(rows, confidence)) if len(rows) else "n/a")
+        ref = at[at["group"].isin(reference)]
+        if not len(ref):
+            cells.append(f"n/a ({REFERENCE} not evaluated)")
+        else:
+            rate = float(ref[episode.COLLISION].mean())
+            if rate > threshold:
+                flagged.append(label)
+                cells.append(f"**infeasible for the reference driver** ({rate:.2f})")
+            else:
+                cells.append("")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines), flagged
+
+
 def collision_by_density_table(episodes: pd.DataFrame, confidence: float) -> str:
+    """Markdown: grid cells' collision rate per density (lane counts pooled) and agent."""
+    episodes = episodes[episodes["scenario"] == GRID]
     groups = group_order(episodes)
     header = ["density (vehicles)", *groups]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -322,50 +464,141 @@ def plot_training_blocks(table: pd.DataFrame, block: int, path: Path) -> None:
 
 
 # -- writing ---------------------------------------------------------------------------------------
+def describe_scenario(name: str, scenario: Mapping[str, Any]) -> str:
+    return (
+        f"`{name}`: {scenario['id']}, {scenario['lanes_count']} lanes, "
+        f"{scenario['vehicles_count']} vehicles, density {float(scenario['vehicles_density']):g}, "
+        f"{scenario['simulation_frequency']} Hz simulation, {scenario['policy_frequency']} Hz "
+        f"policy, {scenario['duration']} s"
+    )
+
+
+QUOTE_NOTE = (
+    "Collision rate: quote the **bold** interval: the seed-level one (training seeds resampled, "
+    "each seed's collision rate) when an agent has >= 2 training seeds; the pooled Wilson "
+    "interval treats every episode as independent, which episodes of one seed (the same weights) "
+    "are not. With one seed, and for the rule-based baselines, only the Wilson interval exists."
+)
+
+
+def headline_text(episodes: pd.DataFrame, cfg: Mapping[str, Any]) -> str:
+    """The headline scenario's section (printed first by ``evaluate.py``); empty without one."""
+    grid = cfg["eval"]
+    headline = grid.get("headline")
+    if headline is None:
+        return ""
+    rows = episodes[episodes["scenario"] == headline]
+    return (
+        f"Headline: {describe_scenario(headline, grid['scenarios'][headline])}; "
+        f"{int(grid['episodes_per_scenario'])} episodes per agent and training seed.\n\n"
+        f"{headline_table(rows, grid['report'])}\n\n{QUOTE_NOTE}"
+    )
+
+
 def build_report(
     episodes: pd.DataFrame, agents, cfg: Mapping[str, Any], directory: Path
 ) -> tuple[str, str]:
-    """Writes every report file into ``directory``; returns (report.md text, summary table)."""
+    """Writes every report file into ``directory``; returns (report.md text, what
+    ``evaluate.py`` prints: the headline table, then the grid's agents x metrics table)."""
     grid = cfg["eval"]
     report_cfg = grid["report"]
     confidence = float(report_cfg["confidence"])
     ttc = [float(t) for t in cfg["metrics"]["ttc_thresholds"]]
     metrics = [m for m in episode.episode_metrics(cfg["metrics"]) if m.label is not None]
     episodes.to_csv(directory / "episodes.csv", index=False)
+    on_grid = episodes[episodes["scenario"] == GRID]
 
-    summary = summary_table(episodes, metrics, report_cfg)
+    headline = headline_text(episodes, cfg)
+    summary = summary_table(on_grid, metrics, report_cfg)
+    scenario_sections = []
+    for name, scenario in (grid.get("scenarios") or {}).items():
+        rows = episodes[episodes["scenario"] == name]
+        scenario_sections.append(
+            f"### {describe_scenario(name, scenario)}\n\n{summary_table(rows, metrics, report_cfg)}"
+        )
+    cells, flagged = cells_table(episodes, report_cfg)
     by_density = collision_by_density_table(episodes, confidence)
     logs = training_logs(agents)
     block = int(report_cfg["block_episodes"])
     blocks_md, blocks = block_table(logs, block)
 
     plot_learning_curves(logs, directory / PLOTS[0], report_cfg)
-    plot_collision_vs_density(episodes, directory / PLOTS[1], confidence)
-    plot_ttc_vs_density(episodes, ttc, directory / PLOTS[2], report_cfg)
+    plot_collision_vs_density(on_grid, directory / PLOTS[1], confidence)
+    plot_ttc_vs_density(on_grid, ttc, directory / PLOTS[2], report_cfg)
     plot_training_blocks(blocks, block, directory / PLOTS[3])
 
     seeds = sorted(episodes["eval_seed"].unique())
     checkpoints = sorted(c for c in episodes["checkpoint"].unique() if c)
+    rules = sorted(g for g in episodes["group"].unique() if g.startswith("rule_"))
     pct = f"{confidence:.0%}"
+    threshold = float(report_cfg["infeasible_above"])
+    if not any(g.startswith(REFERENCE) for g in rules):
+        flag_note = f"No cell is flagged: {REFERENCE} was not evaluated."
+    elif flagged:
+        flag_note = (
+            f"Flagged (the reference driver {REFERENCE} collides in more than {threshold:g} of its "
+            f"episodes: the traffic itself is dangerous there, read agents' collisions in these "
+            f"cells against it): {'; '.join(flagged)}."
+        )
+    else:
+        flag_note = f"No cell is flagged ({REFERENCE} collides in at most {threshold:g} of its episodes everywhere)."
+    videos = episodes[episodes["video"].fillna("") != ""] if "video" in episodes else episodes[:0]
+    if len(videos):
+        video_list = "\n".join(
+            f"- `{row.video}`: {row.group}"
+            + ("" if pd.isna(row.training_seed) else f" (training seed {int(row.training_seed)})")
+            + f", evaluation seed {int(row.eval_seed)}"
+            for row in videos.itertuples()
+        )
+    else:
+        video_list = (
+            "_none recorded (`video=N` records the first N headline episodes of each agent)_"
+        )
+    features = dict(grid.get("features") or {})
+    scenarios = "; ".join(
+        describe_scenario(n, sc) for n, sc in (grid.get("scenarios") or {}).items()
+    )
     text = f"""# SafeLane evaluation
 
-Grid: densities {list(grid["densities"])} (vehicles_count scaled from each agent's training env),
-lanes {list(grid["lanes"])}, {int(grid["episodes_per_cell"])} episodes per cell, evaluation seeds
-{seeds[0]}..{seeds[-1]} (the same seeds for every agent and cell; disjoint from every training seed),
-env overrides {dict(grid.get("env_overrides") or {})}. Greedy policies (deterministic exploration).
-{len(checkpoints)} checkpoint(s); rule-based baselines: {sorted(g for g in episodes["group"].unique() if g.startswith("rule_")) or "none"}.
+- Scenarios (each fixes the env id and its traffic; every agent keeps its own action set and
+  observation), {int(grid.get("episodes_per_scenario") or 0)} episodes each: {scenarios or "none"}.
+- Grid: densities {list(grid["densities"])} (vehicles_count scaled from each agent's training
+  env) x lanes {list(grid["lanes"])}, {int(grid["episodes_per_cell"])} episodes per cell.
+- Evaluation seeds {seeds[0]}..{seeds[-1]}: episode i of every scenario and cell is seeded with
+  seed_base + i, for every agent; disjoint from every training seed. Env overrides:
+  {dict(grid.get("env_overrides") or {})}. Greedy policies (deterministic exploration).
+- Safety features of the metrics, the same for every agent: {features} (TTC and headway are
+  capped at these horizons). The agents' input does not depend on them; their own shaped
+  return (not comparable anyway) does.
+- {len(checkpoints)} checkpoint(s), grouped by training config minus the seed and the keys that do
+  not change the agent; rule-based baselines: {rules or "none"}.
 
-## Agents x metrics
+## Headline
 
-Collision rate: pooled episodes, Wilson {pct} interval. Other columns: mean per episode,
-percentile-bootstrap {pct} interval over the "interval unit" (training seeds: each seed's episodes
-averaged first; a single seed or a rule-based baseline: episodes). TTC / headway columns count steps
-below the threshold. The shaped return is each agent's own training reward: it is not comparable
-across agents (rule-based baselines have none).
+{headline or "_no headline scenario (eval.headline is null)_"}
+
+## Agents x metrics, whole grid
+
+{QUOTE_NOTE} Other columns: mean per episode, percentile-bootstrap {pct} interval over the
+"interval unit" (training seeds: each seed's episodes averaged first; a single seed or a
+rule-based baseline: episodes). TTC / headway columns count steps below the threshold. The shaped
+return is each agent's own training reward: it is not comparable across agents (rule-based
+baselines have none). `{REFERENCE}` is the reference driver: highway-env's IDM + MOBIL drives the
+ego, as it drives the traffic.
 
 {summary}
 
-## Collision rate per density (all lane counts pooled; Wilson {pct})
+## Agents x metrics per scenario
+
+{(chr(10) * 2).join(scenario_sections) if scenario_sections else "_no scenarios_"}
+
+## Collision rate per cell (Wilson {pct}) and cells infeasible even for the reference driver
+
+{flag_note}
+
+{cells}
+
+## Collision rate per density (grid cells, all lane counts pooled; Wilson {pct})
 
 {by_density}
 
@@ -379,23 +612,36 @@ from the runs' training `episodes.csv`. † shaped = the agent's own reward, not
 ## Plots
 
 {chr(10).join(f"- `{name}`" for name in PLOTS)}
+
+## Videos
+
+{video_list}
 """
     (directory / "report.md").write_text(text)
-    return text, summary
+    printed = f"{headline}\n\nWhole grid:\n\n{summary}\n\n{flag_note}" if headline else summary
+    return text, printed
 
 
-def write_reports(rows: list[dict], agents, cfg: Mapping[str, Any], output_dir: Path) -> str:
-    """Builds the reports in a temporary folder, then moves them into ``output_dir``: an error
-    half-way leaves no half-written report. Returns the agents x metrics table."""
+def write_reports(
+    rows: list[dict], agents, cfg: Mapping[str, Any], output_dir: Path, videos: Path | None = None
+) -> str:
+    """Builds the reports in a temporary folder (``videos``: a folder of recorded videos, moved
+    in as ``videos/``), then moves them into ``output_dir``: an error half-way leaves no
+    half-written report. Returns what ``evaluate.py`` prints."""
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     episodes = pd.DataFrame(rows)
     episodes["training_seed"] = episodes["training_seed"].astype("Int64")  # empty: rule-based
     tmp = Path(tempfile.mkdtemp(prefix=".report-", dir=output_dir))
     try:
-        _, summary = build_report(episodes, agents, cfg, tmp)
+        _, printed = build_report(episodes, agents, cfg, tmp)
+        if videos is not None and Path(videos).is_dir() and any(Path(videos).iterdir()):
+            os.replace(videos, tmp / "videos")
         for path in tmp.iterdir():
-            os.replace(path, output_dir / path.name)
+            target = output_dir / path.name
+            if path.is_dir() and target.is_dir():
+                shutil.rmtree(target)
+            os.replace(path, target)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return summary
+    return printed

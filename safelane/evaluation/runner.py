@@ -1,4 +1,4 @@
-"""Loads agents from checkpoints and drives them, greedily, over the evaluation grid.
+"""Loads agents from checkpoints and drives them, greedily, over the named scenarios and the grid.
 
 Each episode is a pure function of (checkpoint, cell, evaluation seed): ``env.set_seed(seed)``
 before every rollout, a deterministic policy, and evaluation seeds disjoint from every agent's
@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,20 +22,29 @@ from safelane import metrics as episode
 from safelane.checkpoint import AgentFile, CheckpointManager, load_agent
 from safelane.env import action_mask_key, make_env, observation_shape, step_duration
 from safelane.evaluation.config import (
+    GRID,
     EvaluationError,
     check_disjoint_seeds,
+    episodes_in,
     evaluation_seeds,
 )
+from safelane.evaluation.groups import agent_settings, distinct_names, settings_key
 from safelane.evaluation.policies import RULE_POLICY_CLASSES
+from safelane.evaluation.video import make_video_env, video_name
 from safelane.policy import build_actor
 from safelane.rollout import greedy_episode
+
+#: Env keys that do not make two training envs different for a rule-based baseline: the
+#: simulation is bit-identical either way, and the safety features only feed the (agent's) reward
+#: and the metrics, whose settings the evaluation fixes (``eval.features``).
+RULE_ENV_IGNORED = ("env.fast_sim", "env.features")
 
 
 @dataclass
 class Agent:
     """One agent to evaluate: a trained checkpoint, or a rule-based policy (``rule``)."""
 
-    group: str  # experiment_name, or rule_<policy>
+    group: str  # experiment_name [+ differing keys], or rule_<policy> [+ differing env keys]
     training_seed: int | None
     config: dict  # the resolved training config (rule-based: the reference agent's)
     checkpoint: Path | None = None
@@ -48,6 +58,12 @@ class Agent:
         return f"{self.group} (seed {self.training_seed}, {self.checkpoint})"
 
     @property
+    def slug(self) -> str:
+        """A file-name-safe name, distinct per agent and seed (its video folder)."""
+        name = self.group if self.rule is not None else f"{self.group}_seed{self.training_seed}"
+        return re.sub(r"[^A-Za-z0-9.-]+", "_", name).strip("_")
+
+    @property
     def run_dir(self) -> Path | None:
         """The training run directory (holds ``episodes.csv`` and ``checkpoints/``)."""
         return None if self.checkpoint is None else self.checkpoint.parent.parent
@@ -55,9 +71,14 @@ class Agent:
 
 @dataclass(frozen=True)
 class Cell:
+    """Where episodes are run: a grid cell (density x lanes on the agent's training env) or a
+    named scenario (``fixed``: every env key it sets, :data:`~.config.SCENARIO_KEYS`)."""
+
     density: float
     vehicles: int
     lanes: int
+    scenario: str = GRID
+    fixed: tuple[tuple[str, Any], ...] = ()
 
 
 def find_checkpoints(sweep_dir: str | Path) -> list[Path]:
@@ -78,30 +99,63 @@ def find_checkpoints(sweep_dir: str | Path) -> list[Path]:
 
 
 def load_agents(checkpoint: str | None, sweep_dir: str | None) -> list[Agent]:
-    """The trained agents of ``checkpoint=`` or ``sweep_dir=``, grouped by ``experiment_name``
-    (raises ``CheckpointError`` for a missing, truncated, corrupt or unsafe file)."""
+    """The trained agents of ``checkpoint=`` or ``sweep_dir=``, grouped by their training config
+    minus the seed and the keys that do not change the agent (:mod:`~.groups`).
+
+    Two runs with the same config and seed are refused: training is deterministic, so they are
+    the same agent twice, not two seeds. Raises ``CheckpointError`` for a missing, truncated,
+    corrupt or unsafe file.
+    """
     paths = [Path(checkpoint)] if checkpoint is not None else find_checkpoints(sweep_dir)
-    agents = []
-    for path in paths:
-        state = load_agent(path)
-        config = state.config
-        agents.append(
-            Agent(
-                group=str(config.get("experiment_name", "agent")),
-                training_seed=int(config["seed"]),
-                config=config,
-                checkpoint=path,
-                state=state,
+    states = [load_agent(path) for path in paths]
+    settings = [agent_settings(state.config) for state in states]
+    keys = [settings_key(s) for s in settings]
+    seen: dict[tuple[str, int], Path] = {}
+    for path, state, key in zip(paths, states, keys, strict=True):
+        seed = int(state.config["seed"])
+        if (key, seed) in seen:
+            raise EvaluationError(
+                f"runs {seen[key, seed]} and {path} have the same training config and seed "
+                f"{seed}: the same agent twice (training is deterministic), not two seeds; "
+                "evaluate one of them"
             )
+        seen[key, seed] = path
+    groups = list(dict.fromkeys(keys))
+    group_settings = [settings[keys.index(k)] for k in groups]
+    bases = [str(s.get("experiment_name", "agent")) for s in group_settings]
+    names = dict(zip(groups, distinct_names(bases, group_settings), strict=True))
+    agents = [
+        Agent(
+            group=names[key],
+            training_seed=int(state.config["seed"]),
+            config=state.config,
+            checkpoint=path,
+            state=state,
         )
+        for path, state, key in zip(paths, states, keys, strict=True)
+    ]
     return sorted(agents, key=lambda a: (a.group, a.training_seed, str(a.checkpoint)))
 
 
-def rule_agents(policies, reference: Agent) -> list[Agent]:
-    """Rule-based baselines, on the reference agent's training env."""
+def rule_agents(
+    policies: Sequence[str], trained: Sequence[Agent], overrides: Mapping | None = None
+) -> list[Agent]:
+    """Rule-based baselines, one per policy and distinct training env among ``trained`` (after
+    ``eval.env_overrides``); with several envs, each is named by the env keys that differ."""
+    envs: dict[str, tuple[dict, Agent]] = {}
+    for agent in trained:
+        env = dict(copy.deepcopy(agent.config["env"]), **copy.deepcopy(dict(overrides or {})))
+        settings = agent_settings({"env": env}, dropped=RULE_ENV_IGNORED)
+        envs.setdefault(settings_key(settings), (settings, agent))
+    entries = list(envs.values())
+    suffixes = [
+        name.removeprefix("rule")
+        for name in distinct_names(["rule"] * len(entries), [s for s, _ in entries])
+    ]
     return [
-        Agent(group=f"rule_{policy}", training_seed=None, config=reference.config, rule=policy)
+        Agent(group=f"rule_{policy}{suffix}", training_seed=None, config=ref.config, rule=policy)
         for policy in policies
+        for (_, ref), suffix in zip(entries, suffixes, strict=True)
     ]
 
 
@@ -116,11 +170,54 @@ def grid_cells(grid: Mapping[str, Any], env_cfg: Mapping[str, Any]) -> list[Cell
     return cells
 
 
-def cell_env_config(env_cfg: Mapping[str, Any], cell: Cell, overrides: Mapping) -> dict:
+def scenario_cells(grid: Mapping[str, Any]) -> list[Cell]:
+    """The named scenarios (``eval.scenarios``), the headline first: the same for every agent."""
+    scenarios = dict(grid.get("scenarios") or {})
+    headline = grid.get("headline")
+    names = sorted(scenarios, key=lambda name: name != headline)  # stable: config order otherwise
+    return [
+        Cell(
+            density=float(scenarios[name]["vehicles_density"]),
+            vehicles=int(scenarios[name]["vehicles_count"]),
+            lanes=int(scenarios[name]["lanes_count"]),
+            scenario=str(name),
+            fixed=tuple(sorted(dict(scenarios[name]).items())),
+        )
+        for name in names
+    ]
+
+
+def cell_env_config(
+    env_cfg: Mapping[str, Any],
+    cell: Cell,
+    overrides: Mapping,
+    features: Mapping | None = None,
+) -> dict:
+    """The agent's training env, then ``eval.env_overrides``, then what the cell fixes (a
+    scenario's keys; a grid cell's density, vehicle and lane counts), then ``eval.features`` over
+    the safety-feature settings."""
     out = copy.deepcopy(dict(env_cfg))
     out.update(copy.deepcopy(dict(overrides)))
+    out.update(dict(cell.fixed))
     out.update(vehicles_density=cell.density, vehicles_count=cell.vehicles, lanes_count=cell.lanes)
+    if features:
+        out["features"] = dict(out["features"], **dict(features))
     return out
+
+
+def check_features(agent: Agent, features: Mapping[str, Any]) -> None:
+    """An action shield reads the safety features, so evaluation features that differ from the
+    agent's own would change its behaviour, not only its metrics: refused."""
+    shield = agent.config.get("shield") or {}
+    if agent.rule is not None or not shield.get("_target_"):
+        return
+    own = agent.config["env"]["features"]
+    changed = sorted(k for k, v in features.items() if own.get(k) != v)
+    if changed:
+        raise EvaluationError(
+            f"{agent.name} has an action shield, which reads the safety features: eval.features "
+            f"would change its {changed}; set eval.features to its env.features"
+        )
 
 
 def build_policy(agent: Agent, env):
@@ -149,25 +246,51 @@ def run_episode(env, policy, seed: int, max_steps: int, table, seconds_per_step:
     return {name: float(value) for name, value in values.items()}
 
 
-def evaluate_agents(cfg: Mapping[str, Any], agents: list[Agent], log=print) -> list[dict]:
-    """Every agent on every cell, ``episodes_per_cell`` seeded episodes each: one row per episode."""
+def make_cell_env(agent: Agent, env_cfg: dict, metrics_cfg, video: tuple[Path, int, str] | None):
+    """The agent's env for one cell; ``video=(folder, episodes, prefix)`` records the first
+    ``episodes`` episodes (:mod:`~.video`)."""
+    shield = agent.config.get("shield")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gymnasium's env-checker chatter
+        if video is None:
+            return make_env(env_cfg, agent.config["reward"], metrics_cfg, shield_cfg=shield)
+        folder, episodes, prefix = video
+        return make_video_env(
+            env_cfg, agent.config["reward"], metrics_cfg, folder, episodes, prefix, shield
+        )
+
+
+def evaluate_agents(
+    cfg: Mapping[str, Any], agents: list[Agent], video_dir: Path | None = None, log=print
+) -> list[dict]:
+    """Every agent on every scenario and grid cell, seeded episodes: one row per episode.
+
+    With ``video_dir`` and ``cfg["video"] = N > 0``, the first N episodes of each agent in the
+    headline scenario are recorded into ``video_dir/<agent>/``; their rows name the file
+    (``video``, relative to the report folder, which holds ``videos/``).
+    """
     grid, metrics_cfg = cfg["eval"], cfg["metrics"]
-    seeds = evaluation_seeds(grid)
-    check_disjoint_seeds(seeds, [(a.name, a.config) for a in agents if a.rule is None])
+    check_disjoint_seeds(
+        evaluation_seeds(grid), [(a.name, a.config) for a in agents if a.rule is None]
+    )
     table = [m for m in episode.episode_metrics(metrics_cfg) if m.label is not None]
+    features = dict(grid.get("features") or {})
+    overrides = grid.get("env_overrides") or {}
+    videos = int(cfg.get("video") or 0) if video_dir is not None else 0
     rows = []
     for agent in agents:
-        cells = grid_cells(grid, agent.config["env"])
+        check_features(agent, features)
+        cells = scenario_cells(grid) + grid_cells(grid, agent.config["env"])
         for cell in cells:
-            env_cfg = cell_env_config(agent.config["env"], cell, grid.get("env_overrides") or {})
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # gymnasium's env-checker chatter
-                env = make_env(
-                    env_cfg,
-                    agent.config["reward"],
-                    metrics_cfg,
-                    shield_cfg=agent.config.get("shield"),
-                )
+            env_cfg = cell_env_config(agent.config["env"], cell, overrides, features)
+            seeds = evaluation_seeds(
+                grid, episodes_in(grid, None if cell.scenario == GRID else cell.scenario)
+            )
+            recorded = videos if cell.scenario == grid.get("headline") else 0
+            folder = None if not recorded else Path(video_dir) / agent.slug
+            video = None if not recorded else (folder, recorded, cell.scenario)
+            env = make_cell_env(agent, env_cfg, metrics_cfg, video)
+            cell_rows = []
             try:
                 policy = build_policy(agent, env)
                 for seed in seeds:
@@ -176,11 +299,13 @@ def evaluate_agents(cfg: Mapping[str, Any], agents: list[Agent], log=print) -> l
                     )
                     if agent.rule is not None:
                         metrics[episode.SHAPED_RETURN] = math.nan  # no reward of its own
-                    rows.append(
+                    cell_rows.append(
                         {
                             "group": agent.group,
                             "training_seed": agent.training_seed,
                             "checkpoint": "" if agent.checkpoint is None else str(agent.checkpoint),
+                            "scenario": cell.scenario,
+                            "env_id": env_cfg["id"],
                             "density": cell.density,
                             "vehicles": cell.vehicles,
                             "lanes": cell.lanes,
@@ -189,6 +314,14 @@ def evaluate_agents(cfg: Mapping[str, Any], agents: list[Agent], log=print) -> l
                         }
                     )
             finally:
-                env.close()
-        log(f"evaluated {agent.name}: {len(cells)} cells x {len(seeds)} episodes")
+                env.close()  # RecordVideo writes the last video on close
+            for i, row in enumerate(cell_rows):
+                row["video"] = ""
+                if i < recorded:
+                    path = folder / video_name(cell.scenario, i)
+                    if not path.is_file():
+                        raise EvaluationError(f"video {path} of {agent.name} was not written")
+                    row["video"] = f"videos/{agent.slug}/{path.name}"
+            rows.extend(cell_rows)
+        log(f"evaluated {agent.name}: {len(cells)} cells and scenarios")
     return rows
