@@ -274,3 +274,18 @@ def test_rule_baselines_are_built_per_distinct_training_env(compose_config):
         env.close()
     # one training env (fast_sim and features do not matter to a rule): plain names
     assert [r.group for r in rule_agents(["keep_lane"], [lateral, same_env])] == ["rule_keep_lane"]
+
+
+def test_an_agent_whose_shield_reads_other_feature_settings_is_refused(compose_config):
+    """A shield's mask reads the safety features: evaluation horizons other than the agent's own
+    would change what it does, not only its metrics."""
+    from safelane.evaluation.config import EvaluationError
+    from safelane.evaluation.runner import Agent, check_features
+
+    cfg = OmegaConf.to_container(compose_config("experiment=smoke"), resolve=True)
+    check_features(Agent("plain", 0, cfg), {"ttc_horizon": 5.0})  # no shield: fine
+    cfg["shield"] = {"_target_": "test_structure.NeverLeft"}
+    shielded = Agent("shielded", 0, cfg)
+    check_features(shielded, {"ttc_horizon": cfg["env"]["features"]["ttc_horizon"]})
+    with pytest.raises(EvaluationError, match=r"action shield.*\['ttc_horizon'\]"):
+        check_features(shielded, {"ttc_horizon": 5.0})

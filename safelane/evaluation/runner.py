@@ -144,7 +144,7 @@ def rule_agents(
     ``eval.env_overrides``); with several envs, each is named by the env keys that differ."""
     envs: dict[str, tuple[dict, Agent]] = {}
     for agent in trained:
-        env = dict(copy.deepcopy(agent.config["env"]), **copy.deepcopy(dict(overrides or {})))
+        env = copy.deepcopy({**agent.config["env"], **dict(overrides or {})})
         settings = agent_settings({"env": env}, dropped=RULE_ENV_IGNORED)
         envs.setdefault(settings_key(settings), (settings, agent))
     entries = list(envs.values())
