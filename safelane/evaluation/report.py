@@ -477,7 +477,10 @@ QUOTE_NOTE = (
     "Collision rate: quote the **bold** interval: the seed-level one (training seeds resampled, "
     "each seed's collision rate) when an agent has >= 2 training seeds; the pooled Wilson "
     "interval treats every episode as independent, which episodes of one seed (the same weights) "
-    "are not. With one seed, and for the rule-based baselines, only the Wilson interval exists."
+    "are not. With one seed, and for the rule-based baselines, only the Wilson interval exists. "
+    "With few seeds the seed-level interval is only the spread of the seeds' rates (a point when "
+    "they agree): read it with the per-seed rates, and train more seeds before taking it as a "
+    "confidence interval."
 )
 
 
