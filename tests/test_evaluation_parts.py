@@ -1,0 +1,291 @@
+"""Parts of the evaluation that need no trained agent: run grouping and names, seed-level
+intervals, named scenarios, the IDM + MOBIL reference driver, rule baselines per training env,
+the infeasible-cell flag."""
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
+from highway_env.vehicle.behavior import IDMVehicle
+from omegaconf import OmegaConf
+from torchrl.envs.utils import step_mdp
+
+from safelane.env import make_env
+from safelane.evaluation.metrics import bootstrap_interval, wilson_interval
+from safelane.evaluation.policies import KeepLanePolicy
+from safelane.evaluation.runner import run_episode
+from safelane.metrics import episode_metrics
+from safelane.sim.vehicles import FastIDMVehicle
+from safelane.torchrl_access import gym_env
+
+METRICS = {"ttc_thresholds": [1.5, 3.0], "headway_thresholds": [1.0]}
+TABLE = episode_metrics(METRICS)
+REPORT = {"confidence": 0.95, "bootstrap_resamples": 2000, "bootstrap_seed": 0}
+
+
+@pytest.fixture
+def smoke_cfg(compose_config):
+    return compose_config("experiment=smoke")
+
+
+def quiet_env(*args, **kwargs):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return make_env(*args, **kwargs)
+
+
+# -- which runs are one agent ---------------------------------------------------------------------
+def test_group_names_add_the_keys_that_differ_within_an_experiment_name(compose_config):
+    from safelane.evaluation.groups import agent_settings, distinct_names
+
+    configs = [
+        compose_config("experiment=smoke", "reward=adaptive"),
+        compose_config("experiment=smoke", "reward=static"),
+        compose_config("experiment=smoke", "reward=static", "agent.lr=0.01"),
+        compose_config("experiment=baseline"),
+    ]
+    settings = [agent_settings(dict(c)) for c in configs]
+    names = distinct_names([s["experiment_name"] for s in settings], settings)
+    # reward.name stands for the reward group's other differing keys; lr differs on its own
+    assert names == [
+        "smoke [agent.lr=0.001, reward.name=adaptive]",
+        "smoke [agent.lr=0.001, reward.name=static]",
+        "smoke [agent.lr=0.01, reward.name=static]",
+        "baseline",
+    ]
+    # keys that do not change the agent are not part of its identity
+    same = agent_settings(dict(compose_config("experiment=smoke", "seed=3", "env.fast_sim=false")))
+    assert same == settings[0]
+
+
+# -- seed-level intervals --------------------------------------------------------------------------
+def episodes_frame(rates_per_seed, episodes=20, group="agent"):
+    rows = []
+    for seed, rate in enumerate(rates_per_seed):
+        crashes = round(rate * episodes)
+        rows += [
+            {"group": group, "training_seed": seed, "collision": float(i < crashes)}
+            for i in range(episodes)
+        ]
+    frame = pd.DataFrame(rows)
+    frame["training_seed"] = frame["training_seed"].astype("Int64")
+    return frame
+
+
+def test_seed_level_interval_resamples_training_seeds():
+    from safelane.evaluation.report import (
+        collision_cells,
+        seed_collision_rates,
+        seed_level_interval,
+    )
+
+    # two seeds that disagree completely: 40 pooled episodes look precise, the seeds do not
+    rows = episodes_frame([0.0, 1.0])
+    assert seed_collision_rates(rows).tolist() == [0.0, 1.0]
+    low, high = seed_level_interval(rows, REPORT)
+    assert (low, high) == bootstrap_interval([0.0, 1.0], 0.95, 2000, 0)
+    assert low == 0.0 and high == 1.0
+    w_low, w_high = wilson_interval(20, 40)
+    assert low < w_low and high > w_high  # the pooled interval is far too narrow here
+    rate, per_seed, seed_level, wilson = collision_cells(rows, REPORT)
+    assert (rate, per_seed) == ("0.50", "0.00, 1.00")
+    assert seed_level == "**[0.00, 1.00]**" and not wilson.startswith("**")  # quote the seed level
+    # one seed: only the pooled interval exists, and it is the one to quote
+    one = episodes_frame([0.25])
+    assert math.isnan(seed_level_interval(one, REPORT)[0])
+    rate, per_seed, seed_level, wilson = collision_cells(one, REPORT)
+    assert (rate, per_seed, seed_level) == ("0.25", "0.25", "n/a") and wilson.startswith("**")
+
+
+# -- named scenarios -------------------------------------------------------------------------------
+def test_scenarios_are_highway_envs_defaults_and_keep_the_agents_actions(compose_config, smoke_cfg):
+    from safelane.evaluation.config import SCENARIO_KEYS
+    from safelane.evaluation.runner import cell_env_config, scenario_cells
+
+    grid = compose_config("eval=default", config_name="evaluate").eval
+    assert grid.headline == "highway-v0"
+    for name, env_class in (("highway-v0", HighwayEnv), ("highway-fast-v0", HighwayEnvFast)):
+        defaults = env_class.default_config()
+        assert {k: grid.scenarios[name][k] for k in SCENARIO_KEYS if k != "id"} == {
+            k: defaults[k] for k in SCENARIO_KEYS if k != "id"
+        }, name
+    cells = scenario_cells(grid)
+    assert [c.scenario for c in cells] == ["highway-v0", "highway-fast-v0"]  # the headline first
+    # a highway-fast-v0 agent (smoke: 10 vehicles, 10 s, 5 Hz) on the stock highway-v0 traffic
+    env_cfg = cell_env_config(smoke_cfg.env, cells[0], {"fast_sim": True}, grid.features)
+    env = quiet_env(env_cfg, smoke_cfg.reward, METRICS)
+    highway = gym_env(env).unwrapped
+    assert isinstance(highway, HighwayEnv) and not isinstance(highway, HighwayEnvFast)
+    stock = HighwayEnv.default_config()
+    for key in ("lanes_count", "vehicles_count", "vehicles_density", "duration", "ego_spacing"):
+        assert highway.config[key] == stock[key], key
+    assert highway.config["simulation_frequency"] == 15 and highway.config["policy_frequency"] == 1
+    assert env.action_spec.shape[-1] == 3  # the agent's own (lateral) action set
+    assert highway.config["observation"]["vehicles_count"] == smoke_cfg.env.observation_vehicles
+    env.close()
+
+
+# -- the IDM + MOBIL reference driver --------------------------------------------------------------
+def vehicle_states(highway):
+    vehicles = highway.road.vehicles
+    return (
+        np.array([v.position for v in vehicles]).tobytes(),
+        np.array([v.heading for v in vehicles], dtype=np.float64).tobytes(),
+        np.array([v.speed for v in vehicles], dtype=np.float64).tobytes(),
+        [v.lane_index for v in vehicles],
+        [v.target_lane_index for v in vehicles],
+        [bool(v.crashed) for v in vehicles],
+    )
+
+
+def stock_idm_ego_states(env_cfg, seed, steps):
+    """highway-env alone, as its own traffic is driven: the ego replaced by
+    ``IDMVehicle.create_from`` after the reset, the env forwarding no action to it."""
+    from safelane.env import highway_config
+
+    highway = gym.make(env_cfg["id"], config=dict(highway_config(env_cfg), manual_control=True))
+    base = highway.unwrapped
+    highway.reset(seed=seed)  # TorchRL's set_seed, then the rollout's reset
+    highway.reset()
+    ego = base.vehicle
+    idm = IDMVehicle.create_from(ego)
+    base.road.vehicles[base.road.vehicles.index(ego)] = idm
+    base.controlled_vehicles = [idm]
+    states, rewards = [], []
+    for _ in range(steps):
+        _, reward, terminated, truncated, _ = highway.step(1)
+        states.append(vehicle_states(base))
+        rewards.append(reward)
+        if terminated or truncated:
+            break
+    highway.close()
+    return states, rewards
+
+
+@pytest.mark.parametrize("fast_sim", [False, True])
+def test_idm_mobil_drives_the_ego_exactly_as_highway_env_drives_its_traffic(smoke_cfg, fast_sim):
+    from safelane.evaluation.policies import IdmMobilPolicy
+
+    env_cfg = dict(
+        smoke_cfg.env,
+        id="highway-v0",
+        lanes_count=4,
+        vehicles_count=25,
+        simulation_frequency=15,
+        duration=8,
+        fast_sim=fast_sim,
+    )
+    env = quiet_env(env_cfg, smoke_cfg.reward, METRICS)
+    policy = IdmMobilPolicy(env)
+    for seed in (1_000_000, 1_000_003):
+        expected, rewards = stock_idm_ego_states(env_cfg, seed, 8)
+        env.set_seed(seed)
+        td = env.reset()
+        for t, (state, reward) in enumerate(zip(expected, rewards, strict=True)):
+            td = env.step(policy(td))
+            highway = gym_env(env).unwrapped
+            assert vehicle_states(highway) == state, (seed, t)
+            assert td["next", "env_reward"].item() == pytest.approx(reward, abs=1e-6)
+            td = step_mdp(td)
+        ego = highway.vehicle
+        # the fast simulation drives the IDM ego with the class it uses for its IDM traffic
+        assert type(ego) is (FastIDMVehicle if fast_sim else IDMVehicle)
+        assert {type(v) for v in highway.road.vehicles} == {type(ego)}
+    env.close()
+
+
+def test_idm_mobil_brakes_where_a_held_speed_crashes(smoke_cfg):
+    """Dense traffic: keeping the lane at the held 25 m/s rear-ends a slower car (see
+    test_evaluation.test_forced_collision_counts_once); the IDM ego brakes and drives the whole
+    episode, far below 25 m/s."""
+    from safelane.evaluation.policies import IdmMobilPolicy
+
+    env_cfg = dict(smoke_cfg.env, vehicles_count=50, vehicles_density=3.0, duration=20)
+    env = quiet_env(env_cfg, smoke_cfg.reward, METRICS)
+    seed = 1_000_002
+    keep = run_episode(env, KeepLanePolicy(env), seed, 100, TABLE, 1.0)
+    idm = run_episode(env, IdmMobilPolicy(env), seed, 100, TABLE, 1.0)
+    assert keep["collision"] == 1.0 and keep["length"] < 20
+    assert idm["collision"] == 0.0 and idm["length"] == 20
+    assert idm["mean_speed"] < 15.0
+    env.close()
+
+
+def test_cells_where_the_reference_driver_crashes_are_flagged():
+    from safelane.evaluation.report import cells_table
+
+    def cell(scenario, density, reference_rate, agent_rate, episodes=10):
+        rows = []
+        for group, rate in (("rule_idm_mobil", reference_rate), ("full", agent_rate)):
+            rows += [
+                {
+                    "group": group,
+                    "training_seed": None if group.startswith("rule_") else 0,
+                    "scenario": scenario,
+                    "density": density,
+                    "vehicles": round(20 * density),
+                    "lanes": 3,
+                    "collision": float(i < rate * episodes),
+                }
+                for i in range(episodes)
+            ]
+        return rows
+
+    episodes = pd.DataFrame(
+        cell("highway-v0", 1.0, 0.0, 0.3)
+        + cell("grid", 1.0, 0.1, 0.5)
+        + cell("grid", 2.0, 0.6, 0.9)
+    )
+    table, flagged = cells_table(episodes, dict(REPORT, infeasible_above=0.1))
+    assert flagged == ["density 2, 3 lanes (40 vehicles)"]
+    lines = table.splitlines()[2:]
+    assert [line.split(" | ")[0] for line in lines] == [
+        "| highway-v0 (20 vehicles)",  # scenarios first, then the grid
+        "| density 1, 3 lanes (20 vehicles)",
+        "| density 2, 3 lanes (40 vehicles)",
+    ]
+    assert "infeasible" in lines[-1] and "infeasible" not in "".join(lines[:-1])
+
+
+# -- rule baselines per training env ---------------------------------------------------------------
+def test_rule_baselines_are_built_per_distinct_training_env(compose_config):
+    from safelane.evaluation.runner import Agent, rule_agents
+
+    def trained(*overrides, seed=0):
+        cfg = OmegaConf.to_container(compose_config("experiment=smoke", *overrides), resolve=True)
+        return Agent(group="smoke", training_seed=seed, config=cfg)
+
+    lateral, meta = trained("env.actions=lateral"), trained("env.actions=meta")
+    same_env = trained("env.fast_sim=false", "env.features.ttc_horizon=5.0", seed=1)
+    rules = rule_agents(["keep_lane", "idm_mobil"], [lateral, meta, same_env])
+    assert [r.group for r in rules] == [
+        "rule_keep_lane [env.actions=lateral]",
+        "rule_keep_lane [env.actions=meta]",
+        "rule_idm_mobil [env.actions=lateral]",
+        "rule_idm_mobil [env.actions=meta]",
+    ]
+    for rule in rules:
+        env = quiet_env(rule.config["env"], rule.config["reward"], METRICS)
+        assert env.action_spec.shape[-1] == (5 if "meta" in rule.group else 3)
+        env.close()
+    # one training env (fast_sim and features do not matter to a rule): plain names
+    assert [r.group for r in rule_agents(["keep_lane"], [lateral, same_env])] == ["rule_keep_lane"]
+
+
+def test_an_agent_whose_shield_reads_other_feature_settings_is_refused(compose_config):
+    """A shield's mask reads the safety features: evaluation horizons other than the agent's own
+    would change what it does, not only its metrics."""
+    from safelane.evaluation.config import EvaluationError
+    from safelane.evaluation.runner import Agent, check_features
+
+    cfg = OmegaConf.to_container(compose_config("experiment=smoke"), resolve=True)
+    check_features(Agent("plain", 0, cfg), {"ttc_horizon": 5.0})  # no shield: fine
+    cfg["shield"] = {"_target_": "test_structure.NeverLeft"}
+    shielded = Agent("shielded", 0, cfg)
+    check_features(shielded, {"ttc_horizon": cfg["env"]["features"]["ttc_horizon"]})
+    with pytest.raises(EvaluationError, match=r"action shield.*\['ttc_horizon'\]"):
+        check_features(shielded, {"ttc_horizon": 5.0})
