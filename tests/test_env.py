@@ -57,9 +57,13 @@ def _plain(cfg):
 
 
 def test_parallel_rollout_reward_is_sum_of_terms_and_crashes_are_penalised(compose_config):
-    # Dense traffic and "keep lane" only: with lateral actions the ego cannot brake, so it crashes.
+    # Dense traffic and "keep lane" only: at the fixed target speed the ego cannot brake: it crashes.
     cfg = compose_config(
-        "env=highway_fast", "env.vehicles_density=2.5", "env.vehicles_count=30", "env.duration=20"
+        "env=highway_fast",
+        "env.vehicles_density=2.5",
+        "env.vehicles_count=30",
+        "env.duration=20",
+        "env.longitudinal=fixed",
     )
     make = functools.partial(make_env, _plain(cfg.env), _plain(cfg.reward), _plain(cfg.metrics))
     env = ParallelEnv(2, make)
@@ -96,7 +100,11 @@ def test_transforms_over_a_parallel_env_keep_per_env_state_across_partial_resets
     from safelane.env import make_base_env, make_transforms
 
     cfg = compose_config(
-        "env=highway_fast", "env.vehicles_density=2.5", "env.vehicles_count=30", "env.duration=15"
+        "env=highway_fast",
+        "env.vehicles_density=2.5",
+        "env.vehicles_count=30",
+        "env.duration=15",
+        "env.longitudinal=fixed",
     )
     base = ParallelEnv(2, functools.partial(make_base_env, _plain(cfg.env)))
     env = TransformedEnv(base, make_transforms(cfg.env, cfg.reward, cfg.metrics))

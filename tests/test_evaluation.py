@@ -132,7 +132,9 @@ def test_weaving_policy_changes_lane_every_step(smoke_cfg):
 def test_forced_collision_counts_once(smoke_cfg):
     """Dense traffic at 25 m/s held speed, never changing lane: the ego rear-ends a slower car;
     the episode ends at that step and counts one collision."""
-    env_cfg = dict(smoke_cfg.env, vehicles_count=50, vehicles_density=3.0, duration=20)
+    env_cfg = dict(
+        smoke_cfg.env, vehicles_count=50, vehicles_density=3.0, duration=20, longitudinal="fixed"
+    )
     env = make_env(env_cfg, smoke_cfg.reward, METRICS)
     policy = KeepLanePolicy(env)
     for seed in (1_000_000, 1_000_002):

@@ -204,7 +204,9 @@ def test_idm_mobil_brakes_where_a_held_speed_crashes(smoke_cfg):
     episode, far below 25 m/s."""
     from safelane.evaluation.policies import IdmMobilPolicy
 
-    env_cfg = dict(smoke_cfg.env, vehicles_count=50, vehicles_density=3.0, duration=20)
+    env_cfg = dict(
+        smoke_cfg.env, vehicles_count=50, vehicles_density=3.0, duration=20, longitudinal="fixed"
+    )
     env = quiet_env(env_cfg, smoke_cfg.reward, METRICS)
     seed = 1_000_002
     keep = run_episode(env, KeepLanePolicy(env), seed, 100, TABLE, 1.0)

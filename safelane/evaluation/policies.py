@@ -113,9 +113,11 @@ class IdmMobilPolicy:
 
         highway = gym_env(self.env).unwrapped
         ego = highway.vehicle
-        if ego is None or isinstance(ego, IDMVehicle):
+        if ego is None or type(ego) is self.idm_class:
             return  # already driven by IDM/MOBIL this episode
         idm = IDMVehicle.create_from(ego)
+        if isinstance(ego, IDMVehicle):  # env.longitudinal=idm's lane-decision ego (no MOBIL)
+            idm.target_speed = ego.speed  # at the reset: 25 m/s, the MDP ego's target speed
         idm.__class__ = self.idm_class  # a no-op on the stock simulation
         road = highway.road
         road.vehicles[road.vehicles.index(ego)] = idm
