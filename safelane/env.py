@@ -82,21 +82,27 @@ def highway_config(env_cfg: Mapping[str, Any]) -> dict:
     }
 
 
-def make_base_env(env_cfg: Mapping[str, Any], device: str = "cpu") -> EnvBase:
+def make_gym_env(env_cfg: Mapping[str, Any], render_mode: str | None = None):
+    """The gymnasium highway-env of an ``env`` config: the fast or stock simulation
+    (``env.fast_sim``), the ego's IDM speed control (``env.longitudinal``)."""
+    idm_speed = float(env_cfg["idm_target_speed"]) if longitudinal(env_cfg) == "idm" else None
+    return make_highway(
+        env_cfg["id"],
+        config=highway_config(env_cfg),
+        fast_sim=bool(env_cfg.get("fast_sim", False)),
+        render_mode=render_mode,
+        idm_target_speed=idm_speed,
+    )
+
+
+def make_base_env(env_cfg: Mapping[str, Any], device: str = "cpu", gym_env=None) -> EnvBase:
     """highway-env as a TorchRL env (physical-unit observation, info keys with specs).
 
     With ``env.fast_sim`` (the default), the simulation runs on SafeLane's accelerated backend,
     bit-identical to stock highway-env (:mod:`safelane.sim`); ``env.fast_sim=false`` is the stock one.
+    ``gym_env``: the env of :func:`make_gym_env` already wrapped (e.g. to record videos).
     """
-    config = highway_config(env_cfg)
-    idm_speed = float(env_cfg["idm_target_speed"]) if longitudinal(env_cfg) == "idm" else None
-    gym_env = make_highway(
-        env_cfg["id"],
-        config=config,
-        fast_sim=bool(env_cfg.get("fast_sim", False)),
-        idm_target_speed=idm_speed,
-    )
-    env = GymWrapper(gym_env, device=device)
+    env = GymWrapper(make_gym_env(env_cfg) if gym_env is None else gym_env, device=device)
     return env.set_info_dict_reader(HighwayInfoReader())
 
 

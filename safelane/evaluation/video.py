@@ -17,11 +17,9 @@ from typing import Any
 
 import gymnasium as gym
 from gymnasium.wrappers import RecordVideo
-from torchrl.envs import GymWrapper, TransformedEnv
+from torchrl.envs import TransformedEnv
 
-from safelane.env import highway_config, make_transforms
-from safelane.sim import make_highway
-from safelane.transforms import HighwayInfoReader
+from safelane.env import make_base_env, make_gym_env, make_transforms
 
 
 class EpisodeVideo(RecordVideo):
@@ -71,12 +69,7 @@ def make_video_env(
 ) -> TransformedEnv:
     """SafeLane's env (the same simulation and transforms as :func:`safelane.env.make_env`) whose
     first ``episodes`` episodes are recorded into ``folder/<prefix>-episode-<i>.mp4``."""
-    highway = make_highway(
-        env_cfg["id"],
-        config=highway_config(env_cfg),
-        fast_sim=bool(env_cfg.get("fast_sim", False)),
-        render_mode="rgb_array",
-    )
+    highway = make_gym_env(env_cfg, render_mode="rgb_array")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "overwriting existing videos" for an existing folder
         recorder = EpisodeVideo(
@@ -88,5 +81,5 @@ def make_video_env(
         )
     highway.unwrapped.set_record_video_wrapper(recorder)
     headless_viewer(highway)
-    base = GymWrapper(recorder).set_info_dict_reader(HighwayInfoReader())
+    base = make_base_env(env_cfg, gym_env=recorder)
     return TransformedEnv(base, make_transforms(env_cfg, reward_cfg, metrics_cfg, shield_cfg))
