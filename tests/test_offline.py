@@ -38,7 +38,8 @@ def rollouts(compose_config, *reward_names):
     out = {}
     actions = None
     for name in reward_names:
-        cfg = compose_config("env=highway_fast", f"reward={name}")
+        # a held speed (no IDM braking) ends episodes in crashes: several episodes in STEPS steps
+        cfg = compose_config("env=highway_fast", f"reward={name}", "env.longitudinal=fixed")
         env = make_env(cfg.env, cfg.reward, cfg.metrics, seed=0)
         torch.manual_seed(0)
         policy = None if actions is None else replaying(actions)
