@@ -25,8 +25,8 @@ from safelane.transforms.keys import OBSERVATION  # noqa: E402
 
 ENV_IDS = ("highway-v0", "highway-fast-v0")
 #: ``env.actions`` -> highway-env's action config. ``lateral``: the paper's 3 actions (0 = change to
-#: the left lane, 1 = keep lane, 2 = change to the right lane; the speed is held by highway-env's
-#: controller). ``meta``: highway-env's 5 meta-actions (the lateral ones, then faster, slower).
+#: the left lane, 1 = keep lane, 2 = change to the right lane; the speed as ``env.longitudinal``
+#: says). ``meta``: highway-env's 5 meta-actions (the lateral ones, then faster, slower).
 ACTION_SETS = {
     "lateral": {"type": "DiscreteMetaAction", "longitudinal": False, "lateral": True},
     "meta": {"type": "DiscreteMetaAction"},
