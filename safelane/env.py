@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Mapping
 from typing import Any
@@ -10,7 +11,14 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless pygame, before hig
 
 import highway_env  # noqa: E402, F401  (registers highway-v0 and highway-fast-v0)
 from hydra.utils import instantiate  # noqa: E402
-from torchrl.envs import ActionMask, Compose, EnvBase, GymWrapper, TransformedEnv  # noqa: E402
+from torchrl.envs import (  # noqa: E402
+    ActionMask,
+    Compose,
+    EnvBase,
+    GymWrapper,
+    SerialEnv,
+    TransformedEnv,
+)
 
 from safelane.sim import make_highway  # noqa: E402
 from safelane.transforms import (  # noqa: E402
@@ -179,11 +187,20 @@ def make_env(
     seed: int | None = None,
     device: str = "cpu",
     shield_cfg: Mapping[str, Any] | None = None,
+    num_envs: int = 1,
 ) -> TransformedEnv:
     """SafeLane's env: ``TransformedEnv(GymEnv(highway-env), features + reward + statistics +
-    [shield +] observation)``."""
+    [shield +] observation)``.
+
+    ``num_envs > 1``: a ``SerialEnv`` of that many simulations stepped in this process, batch
+    ``[num_envs]``, the transforms running once per batched step (training's ``env.num_envs``).
+    """
     transforms = make_transforms(env_cfg, reward_cfg, metrics_cfg, shield_cfg)
-    env = TransformedEnv(make_base_env(env_cfg, device), transforms)
+    if num_envs == 1:
+        base = make_base_env(env_cfg, device)
+    else:
+        base = SerialEnv(int(num_envs), functools.partial(make_base_env, dict(env_cfg), device))
+    env = TransformedEnv(base, transforms)
     if seed is not None:
         env.set_seed(int(seed))
     return env

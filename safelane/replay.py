@@ -35,6 +35,18 @@ def make_uniform_buffer(replay_cfg: Mapping[str, Any], storage, batch_size: int)
 #: ``replay.kind``: prioritized experience replay (PER) or uniform sampling.
 REPLAY_BUFFERS = {"prioritized": make_prioritized_buffer, "uniform": make_uniform_buffer}
 
+#: ``replay.store``: which keys of a collected step the buffer keeps. ``loss``: the ones the loss
+#: reads (its ``in_keys``: observations, action, reward, done flags, the shield's masks), which
+#: makes storing, sampling and checkpointing cheaper (a step carries ~90 keys: safety features,
+#: reward terms, episode statistics); ``all``: every key, e.g. to re-score the stored steps with
+#: another reward later (README, "Using the transforms in your own TorchRL project").
+REPLAY_STORE = ("loss", "all")
+
+
+def stored_keys(replay_cfg: Mapping[str, Any], loss_module) -> list | None:
+    """The keys to keep of each collected step, or None for all of them."""
+    return None if replay_cfg["store"] == "all" else list(loss_module.in_keys)
+
 
 def make_replay_buffer(replay_cfg: Mapping[str, Any], batch_size: int) -> TensorDictReplayBuffer:
     storage = LazyTensorStorage(int(replay_cfg["capacity"]))

@@ -19,7 +19,7 @@ import torch
 
 from safelane.checkpoint import CheckpointError, CheckpointManager, load_agent
 from safelane.env import apply_action_mask
-from safelane.torchrl_access import collector_step, gym_env, set_gym_env
+from safelane.torchrl_access import collector_step, gym_envs, set_gym_envs
 
 #: Keys that may differ between a run and its resumption.
 RESUME_FREE_KEYS = ("resume", "progress_bar")
@@ -108,7 +108,8 @@ def capture(parts, counters: Counters, collector) -> tuple[dict, dict]:
         "beta": float(parts.replay_buffer.sampler.beta) if beta else None,
         "counters": vars(counters).copy(),
         "rng": rng_states(),
-        "simulator": pickle.dumps(gym_env(parts.env)),
+        # one per env of env.num_envs; none once the collector has closed them (the run's end)
+        "simulators": None if parts.env.is_closed else pickle.dumps(gym_envs(parts.env)),
         "collector_step": collector_step(collector).clone(),
     }
     return agent, resume_state
@@ -159,7 +160,9 @@ def restore(parts, checkpoints: CheckpointManager, latest: Path) -> tuple[Counte
 def restore_collector(parts, collector, state: Mapping) -> None:
     """The simulator mid-episode, the collector's current step (transform state included) and
     the RNG states: the collector continues where the checkpoint was taken."""
-    set_gym_env(parts.env, pickle.loads(state["simulator"]))
+    if state["simulators"] is None:
+        raise ResumeError("the checkpoint is a finished run's last one: there is nothing to resume")
+    set_gym_envs(parts.env, pickle.loads(state["simulators"]))
     collector_step(collector).update(state["collector_step"])
     apply_action_mask(parts.env, collector_step(collector))  # a shield's mask: the restored one
     set_rng_states(state["rng"])

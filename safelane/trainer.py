@@ -33,7 +33,12 @@ from safelane.agent import (
 from safelane.checkpoint import CheckpointManager
 from safelane.env import action_mask_key, make_env, observation_shape, step_duration
 from safelane.logs import RunLogs
-from safelane.replay import make_beta_schedule, make_replay_buffer, update_priorities
+from safelane.replay import (
+    make_beta_schedule,
+    make_replay_buffer,
+    stored_keys,
+    update_priorities,
+)
 from safelane.resume import (
     Counters,
     capture,
@@ -64,11 +69,19 @@ class Parts:
     target_updater: Any
     optimizer: torch.optim.Optimizer
     replay_buffer: Any
+    stored_keys: list | None  # the keys of a collected step the buffer keeps (None: all)
     beta_schedule: Any
 
 
 def make_parts(cfg: DictConfig) -> Parts:
-    env = make_env(cfg.env, cfg.reward, cfg.metrics, seed=int(cfg.seed), shield_cfg=cfg.shield)
+    env = make_env(
+        cfg.env,
+        cfg.reward,
+        cfg.metrics,
+        seed=int(cfg.seed),
+        shield_cfg=cfg.shield,
+        num_envs=int(cfg.env.num_envs),
+    )
     eval_env = make_env(cfg.env, cfg.reward, cfg.metrics, shield_cfg=cfg.shield)
     shape, mask = observation_shape(env), action_mask_key(env)
     actor = make_actor(cfg.agent, shape, env.action_spec, action_mask_key=mask)
@@ -92,6 +105,7 @@ def make_parts(cfg: DictConfig) -> Parts:
         target_updater=make_target_updater(cfg.agent, loss_module),
         optimizer=make_optimizer(cfg.agent, loss_module),
         replay_buffer=replay_buffer,
+        stored_keys=stored_keys(cfg.replay, loss_module),
         beta_schedule=make_beta_schedule(
             cfg.replay, replay_buffer, learning_batches * int(budget.updates_per_batch)
         ),
@@ -215,7 +229,10 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     for data in collector:
         counters.frames += data.numel()
         frames = counters.frames
-        parts.replay_buffer.extend(data.reshape(-1))
+        steps = data.reshape(-1)
+        parts.replay_buffer.extend(
+            steps if parts.stored_keys is None else steps.select(*parts.stored_keys)
+        )
         metrics: dict[str, float] = {}
         done = data["next", "done"].squeeze(-1)
         if done.any():
@@ -258,8 +275,9 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     progress.close()
     collector.shutdown()
     final["fps"] = (counters.frames - start_frames) / (time.perf_counter() - start - paused)
-    parts.env.close()
-    parts.eval_env.close()
+    for env in (parts.env, parts.eval_env):
+        if not env.is_closed:  # the collector closes its env once the budget is collected
+            env.close()
     print(
         f"trained {counters.frames} frames ({counters.episodes} episodes, {counters.updates} "
         f"updates) in {time.perf_counter() - start:.0f} s; greedy eval: return "

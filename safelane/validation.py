@@ -246,11 +246,12 @@ def validate_agent_config(cfg: Mapping[str, Any]) -> None:
 def validate_train_config(cfg: Mapping[str, Any]) -> None:
     """Raises :class:`ConfigError` on the first bad value of a training config."""
     from safelane.logs import LOGGER_KINDS
-    from safelane.replay import REPLAY_BUFFERS
+    from safelane.replay import REPLAY_BUFFERS, REPLAY_STORE
 
     validate_agent_config(cfg)
 
     kind = _choice(cfg, "replay.kind", REPLAY_BUFFERS)
+    _choice(cfg, "replay.store", REPLAY_STORE)
     batch = _get(cfg, "agent.batch_size")
     _number(
         cfg, "replay.capacity", lambda v: v >= batch, f">= agent.batch_size ({batch})", integer=True
@@ -284,6 +285,15 @@ def validate_train_config(cfg: Mapping[str, Any]) -> None:
         integer=True,
     )
     _number(cfg, "budget.updates_per_batch", lambda v: v >= 1, ">= 1", integer=True)
+    num_envs = _number(cfg, "env.num_envs", lambda v: v >= 1, ">= 1", integer=True)
+    for key in ("budget.frames_per_batch", "budget.init_random_frames"):
+        _number(
+            cfg,
+            key,
+            lambda v: v % num_envs == 0,
+            f"a multiple of env.num_envs ({num_envs}): each env collects the same steps",
+            integer=True,
+        )
 
     _number(cfg, "greedy_eval.episodes", lambda v: v >= 1, ">= 1", integer=True)
     _number(cfg, "greedy_eval.interval_frames", lambda v: v >= 1, ">= 1", integer=True)

@@ -60,7 +60,7 @@ def test_the_agent_file_loads_with_weights_only(checkpoint):
     state = torch.load(checkpoint, weights_only=True)  # raises if any entry needs pickle
     assert state["format_version"] == FORMAT_VERSION
     assert {"actor", "loss_module", "config", "observation_shape", "num_actions"} <= state.keys()
-    assert not {"simulator", "collector_step", "rng", "optimizer"} & state.keys()
+    assert not {"simulators", "collector_step", "rng", "optimizer"} & state.keys()
 
 
 def test_a_pickle_payload_never_runs(checkpoint, tmp_path):

@@ -1,6 +1,7 @@
 """Reliable runs: resume after SIGKILL, atomic checkpoints, validated configs, determinism."""
 
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -285,3 +286,28 @@ def test_resume_with_a_shield_matches_the_uninterrupted_run(tmp_path):
     assert out.returncode == 0 and "resuming" in out.stdout, out.stderr
     assert logs(run_dir) == logs(tmp_path / "reference")
     assert_same_weights(final_weights(run_dir), final_weights(tmp_path / "reference"))
+
+
+def test_batched_collection_resumes_exactly_after_sigkills(tmp_path):
+    """env.num_envs=2 (a SerialEnv, the shield's mask batched): two simulations step side by side,
+    and a run killed twice ends exactly as the uninterrupted one."""
+    batched = ["env.num_envs=2", "shield=ttc"]
+    out = train(tmp_path / "reference", *batched)
+    assert out.returncode == 0, out.stderr
+    run_dir = tmp_path / "killed"
+    kill_after_checkpoint(run_dir, 40, *batched)  # during the random warm-up
+    kill_after_checkpoint(run_dir, 120, *batched)
+    state = torch.load(run_dir / "checkpoints" / "resume_120.pt", weights_only=False)
+    simulators = pickle.loads(state["simulators"])
+    egos = [simulator.unwrapped.vehicle.position.tolist() for simulator in simulators]
+    assert len(egos) == 2 and egos[0] != egos[1]  # two different simulations
+    out = train(run_dir, *batched)
+    assert out.returncode == 0 and "resuming" in out.stdout, out.stderr
+    assert logs(run_dir) == logs(tmp_path / "reference")
+    assert_same_weights(final_weights(run_dir), final_weights(tmp_path / "reference"))
+
+
+def test_num_envs_must_divide_the_batch(tmp_path):
+    out = train(tmp_path / "run", "env.num_envs=3")
+    assert out.returncode == 2
+    assert "budget.frames_per_batch=20 is out of range: must be a multiple of env.num_envs (3)" in out.stderr

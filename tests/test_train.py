@@ -108,7 +108,7 @@ def test_train_adaptive_prioritized_logs_and_checkpoints(tmp_path):
     assert "shaped_return" in header.split(",")
     assert len(episodes) == resume["counters"]["episodes"] > 0
     assert checkpoint.config["reward"]["name"] == "adaptive"
-    assert {"optimizer", "egreedy", "simulator", "collector_step", "rng"} <= resume.keys()
+    assert {"optimizer", "egreedy", "simulators", "collector_step", "rng"} <= resume.keys()
     target_keys = [k for k in checkpoint.loss_module if k.startswith("target_value_network")]
     assert target_keys, "the target network is saved"
     assert all(torch.isfinite(v).all() for v in checkpoint.actor.values())
