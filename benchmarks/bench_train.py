@@ -45,10 +45,12 @@ def gym_steps_per_second(cfg, steps: int, seed: int) -> float:
 
 
 def torchrl_steps_per_second(cfg, steps: int, seed: int) -> float:
-    env = make_env(cfg.env, cfg.reward, cfg.metrics, seed=seed)
+    """SafeLane's env with ``env.num_envs`` simulations (frames/s over all of them)."""
+    num_envs = int(cfg.env.num_envs)
+    env = make_env(cfg.env, cfg.reward, cfg.metrics, seed=seed, num_envs=num_envs)
     start = time.perf_counter()
-    env.rollout(steps, break_when_any_done=False)  # random actions, resets inside
-    return steps / (time.perf_counter() - start)
+    env.rollout(steps // num_envs, break_when_any_done=False)  # random actions, resets inside
+    return steps // num_envs * num_envs / (time.perf_counter() - start)
 
 
 def training_frames_per_second(cfg) -> float:
