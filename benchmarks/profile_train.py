@@ -32,7 +32,6 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 import torch  # noqa: E402
 from highway_env.envs.common.abstract import AbstractEnv  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
-from tensordict import TensorDict  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 from torchrl.data import (  # noqa: E402
     ReplayBuffer,
@@ -190,29 +189,14 @@ def print_profile(env_id: str, timers: Timers, wall: float, frames: int) -> None
 
 # -- part 2: one update, SafeLane vs CleanRL -------------------------------------------------------
 def safelane_update(cfg, steps: int):
-    """A closure running ``steps`` SafeLane updates on a buffer filled with random transitions."""
+    """A closure running ``steps`` SafeLane updates on a buffer of 10,000 stored env steps (random
+    actions; the keys ``replay.store`` keeps), as the trainer stores them."""
     parts = trainer.make_parts(cfg)
-    shape = parts.observation_shape
-    n, capacity = int(parts.env.action_spec.space.n), 10_000
-    generator = torch.Generator().manual_seed(0)
-    data = TensorDict(
-        {
-            "observation": torch.randn(capacity, *shape, generator=generator),
-            "action": torch.nn.functional.one_hot(torch.randint(n, (capacity,)), n),
-            "next": {
-                "observation": torch.randn(capacity, *shape, generator=generator),
-                "reward": torch.randn(capacity, 1, generator=generator),
-                "done": torch.zeros(capacity, 1, dtype=torch.bool),
-                "terminated": torch.zeros(capacity, 1, dtype=torch.bool),
-            },
-        },
-        batch_size=[capacity],
-    )
-    mask = trainer.action_mask_key(parts.env)
-    if mask is not None:
-        data[mask] = torch.ones(capacity, n, dtype=torch.bool)
-        data["next", mask] = torch.ones(capacity, n, dtype=torch.bool)
-    parts.replay_buffer.extend(data)
+    collected = parts.env.rollout(500, break_when_any_done=False)
+    if parts.stored_keys is not None:
+        collected = collected.select(*parts.stored_keys)
+    for _ in range(20):
+        parts.replay_buffer.extend(collected)
     if parts.beta_schedule is not None:  # many steps: keep beta inside its range
         parts.beta_schedule.num_steps = 10**9
     max_grad_norm = float(cfg.agent.max_grad_norm)
@@ -250,9 +234,26 @@ def cleanrl_update(parts, cfg, steps: int):
     return run
 
 
-def print_update_costs(cfg, steps: int, runs: int) -> None:
+def print_update_costs(cfg, stored_all_cfg, steps: int, runs: int, compile_loss: bool) -> None:
+    """SafeLane's update as configured, with ``replay.store=all`` (every key stored, as before
+    ``replay.store`` existed), optionally with ``torch.compile``'d loss, and CleanRL's loop,
+    interleaved."""
     safelane_run, parts = safelane_update(cfg, steps)
-    measures = {"SafeLane learn()": safelane_run, "CleanRL loop": cleanrl_update(parts, cfg, steps)}
+    stored_all_run, _ = safelane_update(stored_all_cfg, steps)
+    measures = {
+        f"SafeLane learn(), replay.store={cfg.replay.store}": safelane_run,
+        "SafeLane learn(), replay.store=all": stored_all_run,
+    }
+    if compile_loss:
+        compiled_run, compiled = safelane_update(cfg, steps)
+        compiled.loss_module = torch.compile(compiled.loss_module)
+        start = time.perf_counter()
+        compiled_run()  # the first call compiles
+        print(
+            f"torch.compile of DQNLoss: first {steps} updates took {time.perf_counter() - start:.1f} s"
+        )
+        measures["SafeLane learn(), torch.compile(DQNLoss)"] = compiled_run
+    measures["CleanRL loop"] = cleanrl_update(parts, cfg, steps)
     times = {name: [] for name in measures}
     for _ in range(runs):
         for name, run in measures.items():
@@ -281,6 +282,10 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=3000, help="frames of the profiled run")
     parser.add_argument("--updates", type=int, default=300, help="updates per timing (part 2)")
     parser.add_argument("--runs", type=int, default=5, help="timings per loop (part 2)")
+    parser.add_argument("--only", choices=("run", "update"), help="only part 1 or part 2")
+    parser.add_argument(
+        "--compile", action="store_true", help="part 2 also with torch.compile(DQNLoss)"
+    )
     parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. replay=uniform")
     args = parser.parse_args()
     base = [
@@ -289,15 +294,18 @@ def main() -> None:
         "progress_bar=false",
         *args.overrides,
     ]
+    envs = args.envs.split(",")
     with initialize_config_dir(CONF, version_base="1.3"):
-        configs = {
-            env: compose("config", overrides=[f"env={env}", *base]) for env in args.envs.split(",")
-        }
-    if int(next(iter(configs.values())).threads) > 0:
-        torch.set_num_threads(int(next(iter(configs.values())).threads))
-    for cfg in configs.values():
-        print_profile(cfg.env.id, *profile_run(cfg))
-    print_update_costs(next(iter(configs.values())), args.updates, args.runs)
+        configs = {env: compose("config", overrides=[f"env={env}", *base]) for env in envs}
+        stored_all = compose("config", overrides=[f"env={envs[0]}", *base, "replay.store=all"])
+    first = configs[envs[0]]
+    if int(first.threads) > 0:
+        torch.set_num_threads(int(first.threads))
+    if args.only != "update":
+        for cfg in configs.values():
+            print_profile(cfg.env.id, *profile_run(cfg))
+    if args.only != "run":
+        print_update_costs(first, stored_all, args.updates, args.runs, args.compile)
 
 
 if __name__ == "__main__":

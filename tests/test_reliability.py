@@ -305,9 +305,30 @@ def test_batched_collection_resumes_exactly_after_sigkills(tmp_path):
     assert out.returncode == 0 and "resuming" in out.stdout, out.stderr
     assert logs(run_dir) == logs(tmp_path / "reference")
     assert_same_weights(final_weights(run_dir), final_weights(tmp_path / "reference"))
+    # evaluation runs the agent in one simulation, whatever env.num_envs it trained with
+    checkpoint = CheckpointManager(run_dir / "checkpoints").latest()
+    evaluated = subprocess.run(
+        [
+            sys.executable,
+            str(REPO_ROOT / "evaluate.py"),
+            f"checkpoint={checkpoint}",
+            "eval=smoke",
+            "include_rule_based=false",
+            f"hydra.run.dir={tmp_path / 'evaluation'}",
+        ],
+        capture_output=True,
+        text=True,
+        env=environment(),
+        timeout=300,
+    )
+    assert evaluated.returncode == 0, evaluated.stderr
+    assert (tmp_path / "evaluation" / "report.md").is_file()
 
 
 def test_num_envs_must_divide_the_batch(tmp_path):
     out = train(tmp_path / "run", "env.num_envs=3")
     assert out.returncode == 2
-    assert "budget.frames_per_batch=20 is out of range: must be a multiple of env.num_envs (3)" in out.stderr
+    assert (
+        "budget.frames_per_batch=20 is out of range: must be a multiple of env.num_envs (3)"
+        in out.stderr
+    )
