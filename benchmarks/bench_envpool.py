@@ -1,12 +1,13 @@
 """EnvPool's highway-v0 beside SafeLane's fast simulation and stock highway-env, measured in one run.
 
 Not part of SafeLane's dependencies: run it in a separate venv that has envpool, torch, torchrl,
-tensordict, highway-env (and hydra-core for the SafeLane TorchRL env row), with SafeLane on the path::
+tensordict, highway-env (hydra-core for the SafeLane TorchRL env row; tqdm, scipy and pandas for
+``train_envpool.py``), with SafeLane on the path::
 
-    python -m venv /work/venv-envpool
-    /work/venv-envpool/bin/pip install envpool==1.2.5 torch==2.14.1 torchrl==0.14.1 \
-        tensordict==0.14.3 highway-env==1.12.1 hydra-core==1.3.8 treevalue
-    PYTHONPATH=. /work/venv-envpool/bin/python benchmarks/bench_envpool.py [--runs 3] [--steps 40]
+    python -m venv ../venv-envpool
+    ../venv-envpool/bin/pip install envpool==1.2.5 torch==2.14.1 torchrl==0.14.1 \
+        tensordict==0.14.3 highway-env==1.12.1 hydra-core==1.3.8 treevalue tqdm scipy pandas
+    PYTHONPATH=. ../venv-envpool/bin/python benchmarks/bench_envpool.py [--runs 3] [--steps 40]
 
 Prints, as Markdown:
 

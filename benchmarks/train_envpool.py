@@ -2,7 +2,7 @@
 
 An experiment for ``benchmarks/bench_envpool.py``'s venv, not a SafeLane backend::
 
-    PYTHONPATH=. /work/venv-envpool/bin/python benchmarks/train_envpool.py --envs 5 \
+    PYTHONPATH=. ../venv-envpool/bin/python benchmarks/train_envpool.py --envs 5 \
         --run-dir /tmp/ep_run env.actions=meta env.longitudinal=fixed seed=0
 
 ``safelane.trainer.train`` runs unchanged, except that its training env is envpool's env of the same
