@@ -2,6 +2,7 @@
 # python evaluate.py sweep_dir=multirun/<time>            # every run of a training sweep
 # python evaluate.py sweep_dir=multirun/<time> eval=smoke  # a tiny grid (tests)
 # python evaluate.py sweep_dir=multirun/<time> video=2     # and 2 MP4s per agent (headline scenario)
+# python evaluate.py 'peers=[outputs/peers/sb3_dqn/seed0/model.zip]'  # the SB3 peer (benchmarks/peer_sb3.py)
 defaults:
   - eval: default
   - metrics: default      # the same safety-count thresholds for every agent (conf/metrics/)
@@ -9,6 +10,9 @@ defaults:
 
 checkpoint: null          # one checkpoint_<frames>.pt ...
 sweep_dir: null           # ... or a training sweep: the latest checkpoint of every run below it
+peers: []                 # and/or peers trained outside SafeLane: model.zip files written by
+                          # benchmarks/peer_sb3.py (highway-env's SB3 DQN recipe; needs
+                          # pip install -e ".[peers]")
 output_dir: ${hydra:runtime.output_dir}  # episodes.csv, report.md and the plots go here
 include_rule_based: true  # also evaluate the rule-based baselines of eval.rule_policies
 video: 0                  # record the first N headline-scenario episodes of each agent as MP4

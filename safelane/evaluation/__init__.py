@@ -9,6 +9,8 @@
 - :mod:`safelane.evaluation.report`: ``episodes.csv``, ``report.md`` and the PNG plots;
 - :mod:`safelane.evaluation.policies`: rule-based baselines (keep lane, MOBIL lane changes, and
   the reference driver: highway-env's IDM + MOBIL);
+- :mod:`safelane.evaluation.peers`: peers trained outside SafeLane (highway-env's SB3 DQN
+  recipe, ``benchmarks/peer_sb3.py``) as policies on the same episodes;
 - :mod:`safelane.evaluation.video`: MP4 videos of headline episodes (``video=N``).
 
 ``python evaluate.py`` is the entry point.
@@ -28,10 +30,13 @@ def evaluate(cfg, output_dir) -> str:
     from pathlib import Path
 
     from safelane.evaluation.report import write_reports
-    from safelane.evaluation.runner import evaluate_agents, load_agents, rule_agents
+    from safelane.evaluation.runner import evaluate_agents, load_agents, load_peers, rule_agents
 
     validate_config(cfg)
-    agents = load_agents(cfg.get("checkpoint"), cfg.get("sweep_dir"))
+    agents = []
+    if cfg.get("checkpoint") is not None or cfg.get("sweep_dir") is not None:
+        agents = load_agents(cfg.get("checkpoint"), cfg.get("sweep_dir"))
+    agents += load_peers(cfg.get("peers") or [])
     if cfg.get("include_rule_based"):
         policies = cfg["eval"].get("rule_policies") or []
         agents += rule_agents(policies, agents, cfg["eval"].get("env_overrides"))

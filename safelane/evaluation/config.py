@@ -118,10 +118,14 @@ def validate_features(grid: Mapping[str, Any]) -> None:
 
 def validate_config(cfg: Mapping[str, Any]) -> None:
     """Raises :class:`EvaluationError` for a config that cannot give an evaluation."""
+    from safelane.evaluation.peers import validate_peers
+
     checkpoint, sweep_dir = cfg.get("checkpoint"), cfg.get("sweep_dir")
-    if checkpoint is None and sweep_dir is None:
+    peers = validate_peers(cfg.get("peers"))
+    if checkpoint is None and sweep_dir is None and not peers:
         raise EvaluationError(
-            "give checkpoint=<path to checkpoint_<frames>.pt> or sweep_dir=<training sweep dir>"
+            "give checkpoint=<path to checkpoint_<frames>.pt> or sweep_dir=<training sweep dir> "
+            "(and/or peers=[<peer model.zip>, ...])"
         )
     if checkpoint is not None and sweep_dir is not None:
         raise EvaluationError(

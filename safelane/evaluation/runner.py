@@ -42,14 +42,20 @@ RULE_ENV_IGNORED = ("env.fast_sim", "env.features")
 
 @dataclass
 class Agent:
-    """One agent to evaluate: a trained checkpoint, or a rule-based policy (``rule``)."""
+    """One agent to evaluate: a trained checkpoint, a rule-based policy (``rule``), or a peer
+    trained outside SafeLane (``peer``: its SB3 model, :mod:`~.peers`)."""
 
-    group: str  # experiment_name [+ differing keys], or rule_<policy> [+ differing env keys]
+    group: (
+        str  # experiment_name [+ differing keys], rule_<policy> [+ differing env keys], peer_<name>
+    )
     training_seed: int | None
-    config: dict  # the resolved training config (rule-based: the reference agent's)
-    checkpoint: Path | None = None
+    config: (
+        dict  # the resolved training config (rule-based: the reference agent's; peer: peer.json)
+    )
+    checkpoint: Path | None = None  # a peer: its model.zip
     state: AgentFile | None = field(default=None, repr=False)
     rule: str | None = None
+    peer: Any = field(default=None, repr=False)
 
     @property
     def name(self) -> str:
@@ -65,8 +71,11 @@ class Agent:
 
     @property
     def run_dir(self) -> Path | None:
-        """The training run directory (holds ``episodes.csv`` and ``checkpoints/``)."""
-        return None if self.checkpoint is None else self.checkpoint.parent.parent
+        """The training run directory (holds ``episodes.csv`` and ``checkpoints/``); None for a
+        rule-based policy and a peer (no SafeLane training log)."""
+        if self.checkpoint is None or self.peer is not None:
+            return None
+        return self.checkpoint.parent.parent
 
 
 @dataclass(frozen=True)
@@ -134,6 +143,33 @@ def load_agents(checkpoint: str | None, sweep_dir: str | None) -> list[Agent]:
         )
         for path, state, key in zip(paths, states, keys, strict=True)
     ]
+    return sorted(agents, key=lambda a: (a.group, a.training_seed, str(a.checkpoint)))
+
+
+def load_peers(paths: Sequence[str]) -> list[Agent]:
+    """The peers of ``peers=[...]`` (:mod:`~.peers`: SB3 models written by
+    ``benchmarks/peer_sb3.py``); two with the same group and training seed are refused."""
+    from safelane.evaluation.peers import load_model, peer_group, read_peer
+
+    agents, seen = [], {}
+    for path in paths:
+        model_path, meta = read_peer(path)
+        group, seed = peer_group(meta), int(meta["seed"])
+        if (group, seed) in seen:
+            raise EvaluationError(
+                f"peers {seen[group, seed]} and {model_path} are both {group} with training seed "
+                f"{seed}: the same peer twice, not two seeds; evaluate one of them"
+            )
+        seen[group, seed] = model_path
+        agents.append(
+            Agent(
+                group=group,
+                training_seed=seed,
+                config=meta,
+                checkpoint=model_path,
+                peer=load_model(model_path),
+            )
+        )
     return sorted(agents, key=lambda a: (a.group, a.training_seed, str(a.checkpoint)))
 
 
@@ -224,6 +260,10 @@ def build_policy(agent: Agent, env):
     """The agent's greedy policy on ``env``; checks the checkpoint fits the env."""
     if agent.rule is not None:
         return RULE_POLICY_CLASSES[agent.rule](env)
+    if agent.peer is not None:
+        from safelane.evaluation.peers import PeerPolicy
+
+        return PeerPolicy(env, agent.peer, agent.config["observation"], name=agent.name)
     state = agent.state
     shape, num_actions = observation_shape(env), int(env.action_spec.shape[-1])
     if tuple(state.observation_shape) != shape:
@@ -297,8 +337,8 @@ def evaluate_agents(
                     metrics = run_episode(
                         env, policy, seed, int(grid["max_steps"]), table, step_duration(env_cfg)
                     )
-                    if agent.rule is not None:
-                        metrics[episode.SHAPED_RETURN] = math.nan  # no reward of its own
+                    if agent.rule is not None or agent.peer is not None:
+                        metrics[episode.SHAPED_RETURN] = math.nan  # no SafeLane reward of its own
                     cell_rows.append(
                         {
                             "group": agent.group,
