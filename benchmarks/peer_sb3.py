@@ -56,12 +56,17 @@ MATCHED_KEYS = (
 )
 
 
-def make_recipe_env(env_id: str = ENV_ID):
-    """The recipe's env: stock highway-env, default config."""
+def make_recipe_env(env_id: str = ENV_ID, fast_sim: bool = False):
+    """The recipe's env: highway-env's ``gym.make(env_id)``, default config; ``fast_sim``: the
+    same env on SafeLane's accelerated simulation, bit-identical to the stock one (:mod:`safelane.sim`)."""
     import gymnasium as gym
     import highway_env  # noqa: F401  (registers the envs)
 
-    return gym.make(env_id)
+    if not fast_sim:
+        return gym.make(env_id)
+    from safelane.sim import make_highway
+
+    return make_highway(env_id, fast_sim=True)
 
 
 def make_recipe_model(env, seed: int, verbose: int = 1):
@@ -95,14 +100,21 @@ def safelane_env_config(env_id: str, stock_config: dict) -> dict:
     return {"env": config["env"], "reward": config["reward"]}
 
 
-def train_peer(seed: int, steps: int, out: str | Path, env_id: str = ENV_ID, verbose: int = 1):
+def train_peer(
+    seed: int,
+    steps: int,
+    out: str | Path,
+    env_id: str = ENV_ID,
+    verbose: int = 1,
+    fast_sim: bool = False,
+):
     """Trains the recipe, writes ``model.zip`` and ``peer.json`` into ``out``; returns the
     ``peer.json`` content."""
     import stable_baselines3
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    env = make_recipe_env(env_id)
+    env = make_recipe_env(env_id, fast_sim=fast_sim)
     stock_config = dict(env.unwrapped.config)
     safelane_config = safelane_env_config(env_id, stock_config)
     model = make_recipe_model(env, seed, verbose=verbose)
@@ -118,6 +130,7 @@ def train_peer(seed: int, steps: int, out: str | Path, env_id: str = ENV_ID, ver
         "env_id": env_id,
         "seed": int(seed),
         "steps": int(steps),
+        "fast_sim": bool(fast_sim),
         "recipe": RECIPE,
         "observation": stock_config["observation"],
         "action": stock_config["action"],
@@ -135,6 +148,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seeds the model and the env")
     parser.add_argument("--steps", type=int, default=STEPS, help="model.learn(steps)")
     parser.add_argument("--out", default=None, help="default: outputs/peers/sb3_dqn/seed<seed>")
+    parser.add_argument(
+        "--fast-sim",
+        action="store_true",
+        help="train on SafeLane's accelerated simulation of the same env (bit-identical, faster)",
+    )
     parser.add_argument("--quiet", action="store_true", help="verbose=0 (no SB3 progress table)")
     args = parser.parse_args()
     try:
@@ -145,7 +163,9 @@ def main() -> None:
 
     torch.set_num_threads(1)  # batch-32 updates of a 256x256 MLP: threads only contend
     out = Path(args.out or f"outputs/peers/sb3_dqn/seed{args.seed}")
-    meta = train_peer(args.seed, args.steps, out, verbose=0 if args.quiet else 1)
+    meta = train_peer(
+        args.seed, args.steps, out, verbose=0 if args.quiet else 1, fast_sim=args.fast_sim
+    )
     print(f"trained {args.steps} steps in {meta['train_seconds']:.0f} s; wrote {out}/model.zip")
     print(f"evaluate: python evaluate.py 'peers=[{out}/model.zip]'")
 
