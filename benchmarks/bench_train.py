@@ -6,13 +6,17 @@
 Prints medians over ``--runs`` runs, each with the stock and the fast simulation backend
 (``env.fast_sim``), of: highway-env's ``gym.step`` with random actions, SafeLane's TorchRL env
 (transforms included) with random actions, and the full training loop (collector, replay,
-``updates_per_batch`` Double-DQN updates per batch). The measurements are interleaved so that
-load from other processes hits them alike; compare the ratios.
+``updates_per_batch`` Double-DQN updates per batch). With stable-baselines3 installed
+(``pip install -e ".[peers]"``), also the peer's training: highway-env's published SB3 DQN recipe
+(``benchmarks/peer_sb3.py``) on the same env id with its default config, ``--frames`` steps of
+``model.learn``. The measurements are interleaved so that load from other processes hits them
+alike; compare the ratios.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import statistics
 import tempfile
@@ -56,6 +60,17 @@ def training_frames_per_second(cfg) -> float:
         return train(cfg, Path(run_dir))["fps"]
 
 
+def sb3_frames_per_second(cfg, frames: int, seed: int) -> float:
+    """highway-env's SB3 DQN recipe (benchmarks/peer_sb3.py) on ``cfg.env.id``, default config."""
+    from peer_sb3 import make_recipe_env, make_recipe_model  # beside this script
+
+    env = make_recipe_env(cfg.env.id, fast_sim=cfg.env.fast_sim)
+    model = make_recipe_model(env, seed, verbose=0)
+    start = time.perf_counter()
+    model.learn(frames)
+    return frames / (time.perf_counter() - start)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
@@ -81,6 +96,8 @@ def main() -> None:
         "SafeLane TorchRL env": torchrl_steps_per_second,
         "training loop": lambda c, frames, seed: training_frames_per_second(c),
     }
+    if importlib.util.find_spec("stable_baselines3") is not None:
+        measures["SB3 recipe training (peer)"] = sb3_frames_per_second
     results = {(m, b): [] for m in measures for b in backends}
     for run in range(args.runs):
         for (measure, backend), values in results.items():
@@ -100,6 +117,8 @@ def main() -> None:
         fast = statistics.median(results[(measure, "fast")])
         stock = statistics.median(results[(measure, "stock")])
         print(f"{measure}: fast/stock = {fast / stock:.2f}x")
+    if len(measures) == 3:
+        print("SB3 recipe training (peer): not measured, pip install -e '.[peers]'")
 
 
 def with_backend(cfg: DictConfig, fast_sim: bool) -> DictConfig:
