@@ -41,6 +41,17 @@ class StubModel:
         self.action_space = gym.spaces.Discrete(actions)
 
 
+def scripted_policy(policy, actions, seen):
+    """Plays ``actions`` in turn, recording the peer's observation before each."""
+
+    def scripted(tensordict):
+        seen.append(policy.observe())
+        tensordict.set("action", policy.actions[actions[len(seen) - 1]].clone())
+        return tensordict
+
+    return scripted
+
+
 @pytest.mark.parametrize("fast_sim", [False, True])
 def test_peer_observation_is_what_the_stock_env_gives(fast_sim):
     """On SafeLane's env built from the peer's config (meta actions, fixed longitudinal), the
@@ -54,24 +65,19 @@ def test_peer_observation_is_what_the_stock_env_gives(fast_sim):
         env = make_env(env_cfg, peer_env["reward"], METRICS)
     policy = PeerPolicy(env, StubModel(stock.observation_space, 5), {"type": "Kinematics"})
     actions = [1, 3, 1, 0, 1, 4, 1, 2, 1, 3]
-    seen = []
-
-    def scripted(tensordict):
-        seen.append(policy.observe())
-        tensordict.set("action", policy.actions[actions[len(seen) - 1]].clone())
-        return tensordict
-
-    greedy_episode(env, scripted, SEED, len(actions))
-    # TorchRL's set_seed resets the env with the seed, the rollout resets it once more
-    stock.reset(seed=SEED)
-    obs, _ = stock.reset()
-    expected = [obs]
-    for action in actions[: len(seen) - 1]:
-        obs, *_ = stock.step(action)
-        expected.append(obs)
-    assert len(seen) >= 3
-    for got, want in zip(seen, expected, strict=True):
-        assert got.dtype == want.dtype and np.array_equal(got, want)
+    for seed in (SEED, SEED + 1):  # one policy, several episodes: as in an evaluation cell
+        seen = []
+        greedy_episode(env, scripted_policy(policy, actions, seen), seed, len(actions))
+        # TorchRL's set_seed resets the env with the seed, the rollout resets it once more
+        stock.reset(seed=seed)
+        obs, _ = stock.reset()
+        expected = [obs]
+        for action in actions[: len(seen) - 1]:
+            obs, *_ = stock.step(action)
+            expected.append(obs)
+        assert len(seen) >= 3
+        for got, want in zip(seen, expected, strict=True):
+            assert got.dtype == want.dtype and np.array_equal(got, want)
 
 
 def test_peer_needs_matching_action_set():

@@ -112,8 +112,11 @@ class PeerPolicy:
         from safelane.evaluation.policies import one_hot_action
         from safelane.torchrl_access import gym_env
 
-        highway = gym_env(env).unwrapped
-        self.observation = observation_factory(highway, dict(observation))
+        self.highway = gym_env(env).unwrapped
+        self.config = dict(observation)
+        self.factory = observation_factory
+        self.observation = observation_factory(self.highway, self.config)
+        self.ego = None  # the ego the observation was made for (a new one every episode)
         self.model = model
         shape = tuple(self.observation.space().shape)
         if shape != tuple(model.observation_space.shape):
@@ -130,6 +133,12 @@ class PeerPolicy:
         self.actions = [one_hot_action(env, i) for i in range(num_actions)]
 
     def observe(self):
+        """The peer's observation now. A fresh observation type every episode, as highway-env
+        makes at every reset (``define_spaces``): Kinematics fixes its normalisation ranges at an
+        episode's first observation."""
+        if self.highway.vehicle is not self.ego:
+            self.observation = self.factory(self.highway, self.config)
+            self.ego = self.highway.vehicle
         return self.observation.observe()
 
     def __call__(self, tensordict):
