@@ -20,6 +20,7 @@ import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 
 from safelane.sim.road import register_index_safe_type
+from safelane.sim.substep import register_vector_type
 from safelane.sim.vehicles import FastIDMVehicle, FastMDPVehicle
 
 __all__ = ["FastLaneDecisionIDMVehicle", "IDMLongitudinal", "LaneDecisionIDMVehicle"]
@@ -52,6 +53,8 @@ class FastLaneDecisionIDMVehicle(_LaneDecisionMixin, FastIDMVehicle):
 
 
 register_index_safe_type(FastLaneDecisionIDMVehicle)  # act() moves nothing, edits no vehicle list
+# act(None) is FastIDMVehicle.act: it writes only its own decisions and action (safelane.sim.substep)
+register_vector_type(FastLaneDecisionIDMVehicle)
 
 
 class IDMLongitudinal(gym.Wrapper):

@@ -55,6 +55,8 @@ _MISSING = object()
 # distances differ from ``np.linalg.norm(...) ** 2`` by a few ulps (~1e-15 relative) at most.
 _REL_MARGIN = 1e-9
 _ABS_MARGIN = 1e-9
+# Absolute margin (metres) of the narrow-phase separation test (see ``_surely_separated``).
+_SEP_ABS_MARGIN = 1e-6
 
 
 class AxisLane:
@@ -224,11 +226,64 @@ def register_index_safe_type(cls: type) -> type:
 class _LaneEntry:
     """Objects on one lane during one ``Road.act``: longitudinal coordinates sorted, stable."""
 
-    __slots__ = ("objs", "s")
+    __slots__ = ("arrays", "idx", "objs", "s")
 
-    def __init__(self, s: list, objs: list) -> None:
+    def __init__(self, s: list, objs: list, idx: list) -> None:
         self.s = s
         self.objs = objs
+        self.idx = idx  # positions of ``objs`` in the road's item list (vehicles + objects)
+        self.arrays = None  # numpy views, built on demand by the vectorised substep
+
+
+def _surely_separated(vehicles, positions, speed, ii, jj, dt) -> np.ndarray:
+    """For candidate pairs ``(i, j)``: does the stock narrow phase certainly find no collision?
+
+    ``utils.are_polygons_intersecting`` projects both rectangles on the edge normals of both,
+    i.e. (up to rounding) on the longitudinal and lateral axes of vehicle ``i``, among others. If on
+    one of these two axes the projections are apart by more than ``tol``, even after widening the
+    interval of ``i`` by the whole relative displacement ``(v_i - v_j) dt``, the stock loop sets both
+    ``intersecting`` and ``will_intersect`` to ``False`` on that axis, and ``handle_collisions``
+    does nothing. The gaps are computed here in exact geometry, in floating point: their rounding
+    errors, and those of the stock vertices and normals, are of the order of ``1e-16`` times the
+    coordinates, far below ``tol = 1e-6 + 1e-9 (|p_i| + |p_j|)`` metres. NaN or infinite values give
+    ``False`` (the pair keeps the stock check).
+    """
+    from safelane.sim.vehicles import has_stock_kinematics
+
+    m = ii.size
+    sep = np.zeros(m, dtype=bool)
+    ok = []
+    for k in sorted(set(ii.tolist()) | set(jj.tolist())):
+        v = vehicles[k]
+        if type(v).polygon is not RoadObject.polygon or not has_stock_kinematics(v):
+            return sep
+        ok.append(k)
+    heading = np.zeros(len(vehicles))
+    half_len = np.zeros(len(vehicles))
+    half_wid = np.zeros(len(vehicles))
+    for k in ok:
+        v = vehicles[k]
+        heading[k] = v.heading
+        half_len[k] = v.LENGTH / 2
+        half_wid[k] = v.WIDTH / 2
+    ha = heading[ii]
+    hb = heading[jj]
+    ca, sa = np.cos(ha), np.sin(ha)
+    cb, sb = np.cos(hb), np.sin(hb)
+    dx = positions[jj, 0] - positions[ii, 0]
+    dy = positions[jj, 1] - positions[ii, 1]
+    sd = np.abs(np.sin(hb - ha))
+    cd = np.abs(np.cos(hb - ha))
+    rvx = (speed[ii] * ca - speed[jj] * cb) * dt
+    rvy = (speed[ii] * sa - speed[jj] * sb) * dt
+    la, wa, lb, wb = half_len[ii], half_wid[ii], half_len[jj], half_wid[jj]
+    gap_lat = np.abs(ca * dy - sa * dx) - wa - (lb * sd + wb * cd) - np.abs(ca * rvy - sa * rvx)
+    gap_lon = np.abs(ca * dx + sa * dy) - la - (lb * cd + wb * sd) - np.abs(ca * rvx + sa * rvy)
+    tol = _SEP_ABS_MARGIN + _REL_MARGIN * (
+        np.abs(positions[ii]).sum(axis=1) + np.abs(positions[jj]).sum(axis=1)
+    )
+    sizes_ok = (la > 0) & (wa > 0) & (lb > 0) & (wb > 0)
+    return sizes_ok & ((gap_lat > tol) | (gap_lon > tol))
 
 
 class FastRoad(Road):
@@ -258,8 +313,11 @@ class FastRoad(Road):
             return super().act()
         self._sl_active = True
         try:
-            for vehicle in vehicles:
-                vehicle.act()
+            from safelane.sim import substep
+
+            if not (substep.VECTOR_EXACT and substep.act(self)):
+                for vehicle in vehicles:
+                    vehicle.act()
         finally:
             self._sl_active = False
             self._sl_items = None
@@ -317,7 +375,9 @@ class FastRoad(Road):
         # Stable sort on s only: ties keep list order (Python's sort uses ``<``, like the stock
         # comparisons, so -0.0 and 0.0 tie as well).
         order = sorted(range(len(s_sel)), key=s_sel.__getitem__)
-        entry = _LaneEntry([s_sel[k] for k in order], [items[idx[k]] for k in order])
+        entry = _LaneEntry(
+            [s_sel[k] for k in order], [items[idx[k]] for k in order], [idx[k] for k in order]
+        )
         self._sl_entries[id(lane)] = entry
         return entry
 
@@ -377,9 +437,10 @@ class FastRoad(Road):
         Pairs whose distance certainly exceeds the stock spherical pre-check radius are skipped;
         all other pairs go through the unchanged ``handle_collisions`` in the stock order.
         """
+        from safelane.sim import substep
+
         vehicles = self.vehicles
-        for vehicle in vehicles:
-            vehicle.step(dt)
+        substep.kinematic_step(self, dt)
         candidates = self._collision_candidates(dt)
         objects = self.objects
         for i, vehicle in enumerate(vehicles):
@@ -426,6 +487,10 @@ class FastRoad(Road):
         close = np.triu(d2 <= bound * bound, 1)
         candidates = [[] for _ in range(n)]
         ii, jj = np.nonzero(close)  # row-major: pairs come in the stock (i, j) order
+        if ii.size:
+            keep = ~_surely_separated(vehicles, positions, speed, ii, jj, dt)
+            ii = ii[keep]
+            jj = jj[keep]
         for i, j in zip(ii.tolist(), jj.tolist(), strict=True):
             candidates[i].append(j)
         return candidates
