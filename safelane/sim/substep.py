@@ -164,10 +164,18 @@ _IDM_CONSTANTS = frozenset(
         "DISTANCE_WANTED",
         "TIME_WANTED",
         "ACC_MAX",
+        "POLITENESS",
+        "LANE_CHANGE_MIN_ACC_GAIN",
+        "LANE_CHANGE_MAX_BRAKING_IMPOSED",
+        "LANE_CHANGE_DELAY",
         "act",
         "steering_control",
         "acceleration",
         "desired_gap",
+        "follow_road",
+        "change_lane_policy",
+        "mobil",
+        "lane_distance_to",
     }
 )
 _STEP_CONSTANTS = frozenset({"MAX_SPEED", "MIN_SPEED", "LENGTH", "step", "clip_actions"})
@@ -203,19 +211,24 @@ def _timer_step(cls: type):
 # ------------------------------------------------------------------ Road.act
 
 
+def _lane_arrays(entry):
+    arrays = entry.arrays
+    if arrays is None:
+        S = np.array(entry.s, dtype=np.float64)
+        idx = np.array(entry.idx, dtype=np.int64)
+        last = np.searchsorted(S, S, "right") - 1
+        first = np.searchsorted(S, S, "left")
+        arrays = entry.arrays = (S, idx, last, first)
+    return arrays
+
+
 def _front_indices(entry, s_q, iq):
     """Item indices of the front vehicles of queries ``(s_q, iq)`` on one lane (-1: none).
 
     Same result as :meth:`FastRoad.neighbour_vehicles` (itself the stock loop): the last object in
     list order among the smallest ``s >= s_q``, skipping the querying vehicle itself.
     """
-    arrays = entry.arrays
-    if arrays is None:
-        S = np.array(entry.s, dtype=np.float64)
-        idx = np.array(entry.idx, dtype=np.int64)
-        last = np.searchsorted(S, S, "right") - 1
-        arrays = entry.arrays = (S, idx, last)
-    S, idx, last = arrays
+    S, idx, last, _ = _lane_arrays(entry)
     n = S.size
     if n == 0:
         return np.full(s_q.shape, -1, dtype=np.int64)
@@ -227,6 +240,185 @@ def _front_indices(entry, s_q, iq):
     nxt = idx[last[np.minimum(m + 1, n - 1)]]
     front = _where(cand != iq, cand, _where(m > i, prev, _where(m + 1 < n, nxt, -1)))
     return _where((i >= n) | _isnan(s_q), -1, front)
+
+
+def _rear_indices(entry, s_q):
+    """Item indices of the rear vehicles (-1: none): the first object in list order among the
+    largest ``s < s_q`` (the querying vehicle has ``s == s_q`` and is never one)."""
+    S, idx, _, first = _lane_arrays(entry)
+    n = S.size
+    if n == 0:
+        return np.full(s_q.shape, -1, dtype=np.int64)
+    i = np.searchsorted(S, s_q, "left")
+    rear = idx[first[np.maximum(i - 1, 0)]]
+    return _where((i > 0) & ~_isnan(s_q), rear, -1)
+
+
+class _ItemData:
+    """Kinematic data of the road items (vehicles and objects) used as IDM egos or leaders.
+
+    Filled on demand (:meth:`need`); ``Road.act`` does not change any of it."""
+
+    def __init__(self, items, positions):
+        n = len(items)
+        self.items = items
+        self.x = positions[:, 0]
+        self.speed = np.zeros(n)
+        self.cos = np.ones(n)
+        self.sin = np.zeros(n)
+        self.target_speed = np.zeros(n)
+        self.limit = np.zeros(n)
+        self.has_limit = np.zeros(n, dtype=bool)
+        self.lane_sx = np.zeros(n)
+        self.is_vehicle = np.zeros(n, dtype=bool)
+        self.stock_kinematics = np.zeros(n, dtype=bool)
+        self.filled = np.zeros(n, dtype=bool)
+
+    def need(self, indices) -> bool:
+        """Fill the entries of ``indices`` (``-1`` ignored); ``False``: some item is not supported."""
+        todo = np.unique(indices[indices >= 0])
+        todo = todo[~self.filled[todo]].tolist()
+        if not todo:
+            return True
+        heading = []
+        for k in todo:
+            o = self.items[k]
+            self.speed[k] = o.speed
+            heading.append(o.heading)
+            if isinstance(o, Vehicle):
+                if type(o) not in VECTOR_TYPES:
+                    return False
+                self.is_vehicle[k] = True
+                self.target_speed[k] = getattr(o, "target_speed", 0)
+                lane = o.lane
+                info = axis_info(lane)
+                if info is None:
+                    return False
+                self.lane_sx[k] = info.sx
+                lim = lane.speed_limit
+                if lim is not None:
+                    self.has_limit[k] = True
+                    self.limit[k] = lim
+            self.stock_kinematics[k] = has_stock_kinematics(o)
+        heading = np.array(heading, dtype=np.float64)
+        self.cos[todo] = np.cos(heading)
+        self.sin[todo] = np.sin(heading)
+        self.filled[todo] = True
+        return True
+
+
+def _idm_accelerations(data: _ItemData, ego, front, delta):
+    """``IDMVehicle.acceleration(ego_vehicle=items[ego], front_vehicle=items[front])`` of a
+    :class:`FastIDMVehicle` with exponent ``delta``, per row (``-1``: ``None``), as
+    :meth:`FastIDMVehicle.acceleration` computes it (``0`` when there is no vehicle ego)."""
+    cls = FastIDMVehicle
+    items = data.items
+    valid = ego >= 0
+    e = np.maximum(ego, 0)
+    valid &= data.is_vehicle[e]
+    sp = data.speed[e]
+    ets = data.target_speed[e]
+    ets = _where(data.has_limit[e], _clip(ets, 0, data.limit[e]), ets)
+    comfort = cls.COMFORT_ACC_MAX
+    with np.errstate(all="ignore"):
+        acc = comfort * (1 - np.power(_where(sp < 0, 0.0, sp) / np.abs(_not_zero(ets)), delta))
+        has_front = valid & (front >= 0)
+        if has_front.any():
+            f = np.maximum(front, 0)
+            sx = data.lane_sx[e]
+            d = (data.x[f] - sx) - (data.x[e] - sx)
+            d = _where(np.abs(d) > 1e-2, d, _where(d >= 0, 1e-2, -1e-2))
+            ce = data.cos[e]
+            sne = data.sin[e]
+            so = data.speed[f]
+            a = sp * ce - so * data.cos[f]
+            b = sp * sne - so * data.sin[f]
+            dv = a * ce + b * sne
+            odd = has_front & ~(data.stock_kinematics[e] & data.stock_kinematics[f])
+            for q in np.flatnonzero(odd).tolist():
+                dv[q] = projected_speed_difference(items[ego[q]], items[front[q]])
+            ab = -cls.COMFORT_ACC_MAX * cls.COMFORT_ACC_MIN
+            d_star = cls.DISTANCE_WANTED + sp * cls.TIME_WANTED + sp * dv / (2 * math.sqrt(ab))
+            acc = _where(has_front, acc - comfort * np.power(d_star / d, 2), acc)
+    return _where(valid, acc, 0.0)
+
+
+def _mobil_decisions(road, items, candidates, data: _ItemData):
+    """The lane-change decision of ``IDMVehicle.change_lane_policy`` (timer elapsed, no lane change
+    in progress, no route) for each ``(k, vehicle)`` of ``candidates``, all at once.
+
+    Returns ``{k: new target lane index or None}``, or ``None`` (use the scalar code) when some
+    object involved is not supported. A decision only depends on kinematic state, which no
+    ``act`` changes; the caller applies it at the vehicle's turn in list order.
+    """
+    cls = FastIDMVehicle
+    network = road.network
+    get_lane = network.get_lane
+    rows = []  # (k, lane index)
+    for k, v in candidates:
+        x, y = v.position.tolist()
+        moving = not abs(v.speed) < 1
+        for lane_index in network.side_lanes(v.lane_index):
+            lane = get_lane(lane_index)
+            info = axis_info(lane)
+            if info is None:
+                return None
+            # AbstractLane.is_reachable_from on exact local coordinates
+            s_l = x - info.sx
+            if lane.forbidden or not (
+                abs(y - info.sy) <= 2 * lane.width_at(s_l)
+                and 0 <= s_l < lane.length + lane.VEHICLE_LENGTH
+            ):
+                continue
+            if moving:  # "Only change lane when the vehicle is moving"
+                rows.append((k, v, lane_index))
+    decisions = {k: None for k, _ in candidates}
+    if not rows:
+        return decisions
+    m = len(rows)
+    me = np.array([k for k, _, _ in rows], dtype=np.int64)
+    delta = np.array([v.DELTA for _, v, _ in rows], dtype=np.float64)
+    px = data.x[me]
+    # neighbours on the candidate lane (new) and on the current lane (old)
+    new_front = np.empty(m, dtype=np.int64)
+    new_rear = np.empty(m, dtype=np.int64)
+    old_front = np.empty(m, dtype=np.int64)
+    old_rear = np.empty(m, dtype=np.int64)
+    groups: dict = {}
+    for r, (_, v, lane_index) in enumerate(rows):
+        groups.setdefault(lane_index, ([], []))[0].append(r)
+        groups.setdefault(v.lane_index, ([], []))[1].append(r)
+    for lane_index, (new_rows, old_rows) in groups.items():
+        lane = get_lane(lane_index)
+        entry = road._lane_entry(lane)
+        sx = axis_info(lane).sx
+        for sel, fr, re in ((new_rows, new_front, new_rear), (old_rows, old_front, old_rear)):
+            if sel:
+                sel = np.array(sel, dtype=np.int64)
+                s_q = px[sel] - sx
+                fr[sel] = _front_indices(entry, s_q, me[sel])
+                re[sel] = _rear_indices(entry, s_q)
+    if not data.need(np.concatenate([me, new_front, new_rear, old_front, old_rear])):
+        return None
+    # IDMVehicle.mobil
+    new_following_a = _idm_accelerations(data, new_rear, new_front, delta)
+    new_following_pred_a = _idm_accelerations(data, new_rear, me, delta)
+    unsafe = new_following_pred_a < -cls.LANE_CHANGE_MAX_BRAKING_IMPOSED
+    self_pred_a = _idm_accelerations(data, me, new_front, delta)
+    self_a = _idm_accelerations(data, me, old_front, delta)
+    old_following_a = _idm_accelerations(data, old_rear, me, delta)
+    old_following_pred_a = _idm_accelerations(data, old_rear, old_front, delta)
+    jerk = (
+        self_pred_a
+        - self_a
+        + cls.POLITENESS
+        * (new_following_pred_a - new_following_a + old_following_pred_a - old_following_a)
+    )
+    accept = ~unsafe & ~(jerk < cls.LANE_CHANGE_MIN_ACC_GAIN)
+    for (k, _, lane_index), ok in zip(rows, accept.tolist(), strict=True):
+        if ok:  # the last accepted side lane wins, as in the stock loop
+            decisions[k] = lane_index
+    return decisions
 
 
 def act(road) -> bool:
@@ -252,10 +444,40 @@ def act(road) -> bool:
     if len(items) < n_veh or any(items[k] is not vehicles[k] for k in range(n_veh)):
         return False
 
-    # Phase 1 (lane decisions, and whole acts of other classes) in list order; the data of
-    # phase 2 is gathered in the same pass, after the vehicle's own decisions.
+    positions = road._sl_positions
+    if positions is None:
+        positions = np.array([o.position for o in items], dtype=np.float64).reshape(len(items), 2)
+        road._sl_positions = positions
     get_lane = network.get_lane
     infos: dict = {}  # lane index -> AxisLane, for this call
+
+    # Lane-change decisions of the IDM vehicles whose timer elapsed (MOBIL), computed together.
+    candidates = []
+    for k, v in enumerate(vehicles):
+        if (
+            type(v) is FastIDMVehicle
+            and v.timer > v.LANE_CHANGE_DELAY
+            and v.enable_lane_change
+            and not v.crashed
+            and v.lane_index == v.target_lane_index
+            and not (v.route and v.route[0][2] is not None)
+            and _IDM_CONSTANTS.isdisjoint(v.__dict__)
+        ):
+            tli = v.target_lane_index
+            t = infos.get(tli)
+            if t is None:
+                t = infos[tli] = axis_info(get_lane(tli))
+            if not float(v.position[0]) - t.sx > t.after_end_threshold:  # follow_road: no-op
+                candidates.append((k, v))
+    decisions = {}
+    if candidates:
+        data = _ItemData(items, positions)
+        decisions = _mobil_decisions(road, items, candidates, data)
+        if decisions is None:
+            decisions = {}
+
+    # Phase 1 (lane decisions, and whole acts of other classes) in list order; the data of
+    # phase 2 is gathered in the same pass, after the vehicle's own decisions.
     rows = []
     rv = []
     xy = []
@@ -282,11 +504,19 @@ def act(road) -> bool:
         if t is None:
             t = infos[tli] = axis_info(get_lane(tli))
         x, y = v.position.tolist()
-        if x - t.sx > t.after_end_threshold:  # else FastIDMVehicle.follow_road is a no-op
-            v.follow_road()
         li = v.lane_index
-        if v.enable_lane_change and (li != v.target_lane_index or v.timer > v.LANE_CHANGE_DELAY):
-            v.change_lane_policy()  # else a no-op
+        if k in decisions:  # IDMVehicle.change_lane_policy, decided above
+            v.timer = 0
+            target = decisions[k]
+            if target is not None:
+                v.target_lane_index = target
+        else:
+            if x - t.sx > t.after_end_threshold:  # else FastIDMVehicle.follow_road is a no-op
+                v.follow_road()
+            if v.enable_lane_change and (
+                li != v.target_lane_index or v.timer > v.LANE_CHANGE_DELAY
+            ):
+                v.change_lane_policy()  # else a no-op
         tli = v.target_lane_index
         t = infos.get(tli)
         if t is None:
@@ -363,10 +593,6 @@ def act(road) -> bool:
     # -- item arrays (front candidates: vehicles and objects)
     has_front = front >= 0
     f_idx = np.maximum(front, 0)
-    positions = road._sl_positions
-    if positions is None:
-        positions = np.array([o.position for o in items], dtype=np.float64).reshape(len(items), 2)
-        road._sl_positions = positions
     used = np.unique(front[has_front]).tolist()
     item_speed = np.zeros(len(items))
     item_heading = np.zeros(len(items))
