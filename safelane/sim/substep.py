@@ -211,6 +211,12 @@ def _timer_step(cls: type):
 # ------------------------------------------------------------------ Road.act
 
 
+#: Smallest number of vehicles deciding on a lane change in one substep for which the MOBIL
+#: decisions are computed as arrays (below it, the scalar ``change_lane_policy`` runs; both give the
+#: same result, the tests run both).
+MOBIL_BATCH_MIN = 2
+
+
 def _lane_arrays(entry):
     arrays = entry.arrays
     if arrays is None:
@@ -222,95 +228,71 @@ def _lane_arrays(entry):
     return arrays
 
 
-def _front_indices(entry, s_q, iq):
-    """Item indices of the front vehicles of queries ``(s_q, iq)`` on one lane (-1: none).
+def _front_rear(entry, s_q, iq):
+    """Item indices of the front and rear neighbours of queries ``(s_q, iq)`` on one lane (-1: none).
 
-    Same result as :meth:`FastRoad.neighbour_vehicles` (itself the stock loop): the last object in
-    list order among the smallest ``s >= s_q``, skipping the querying vehicle itself.
+    Same result as :meth:`FastRoad.neighbour_vehicles` (itself the stock loop): front, the last
+    object in list order among the smallest ``s >= s_q``, skipping the querying item ``iq``; rear,
+    the first object in list order among the largest ``s < s_q`` (``iq`` has ``s == s_q``). A NaN
+    ``s_q`` has neither.
     """
-    S, idx, last, _ = _lane_arrays(entry)
+    S, idx, last, first = _lane_arrays(entry)
     n = S.size
     if n == 0:
-        return np.full(s_q.shape, -1, dtype=np.int64)
+        none = np.full(s_q.shape, -1, dtype=np.int64)
+        return none, none
+    nan = _isnan(s_q)
     i = np.searchsorted(S, s_q, "left")
-    ic = np.minimum(i, n - 1)
-    m = last[ic]
+    m = last[np.minimum(i, n - 1)]
     cand = idx[m]
     prev = idx[np.maximum(m - 1, 0)]
     nxt = idx[last[np.minimum(m + 1, n - 1)]]
     front = _where(cand != iq, cand, _where(m > i, prev, _where(m + 1 < n, nxt, -1)))
-    return _where((i >= n) | _isnan(s_q), -1, front)
-
-
-def _rear_indices(entry, s_q):
-    """Item indices of the rear vehicles (-1: none): the first object in list order among the
-    largest ``s < s_q`` (the querying vehicle has ``s == s_q`` and is never one)."""
-    S, idx, _, first = _lane_arrays(entry)
-    n = S.size
-    if n == 0:
-        return np.full(s_q.shape, -1, dtype=np.int64)
-    i = np.searchsorted(S, s_q, "left")
-    rear = idx[first[np.maximum(i - 1, 0)]]
-    return _where((i > 0) & ~_isnan(s_q), rear, -1)
+    front = _where((i >= n) | nan, -1, front)
+    rear = _where((i > 0) & ~nan, idx[first[np.maximum(i - 1, 0)]], -1)
+    return front, rear
 
 
 class _ItemData:
-    """Kinematic data of the road items (vehicles and objects) used as IDM egos or leaders.
+    """Data of all road items (vehicles, then non-landmark objects) read by the IDM and MOBIL
+    models, gathered once per ``Road.act``: no ``act`` of a :data:`VECTOR_TYPES` vehicle changes
+    positions, speeds, headings, lanes or target speeds. ``ok`` is False when some item is not
+    supported (a vehicle off the axis lanes, a vehicle among the objects)."""
 
-    Filled on demand (:meth:`need`); ``Road.act`` does not change any of it."""
-
-    def __init__(self, items, positions):
+    def __init__(self, items, vehicles, positions):
         n = len(items)
+        n_veh = len(vehicles)
         self.items = items
-        self.x = positions[:, 0]
-        self.speed = np.zeros(n)
-        self.cos = np.ones(n)
-        self.sin = np.zeros(n)
-        self.target_speed = np.zeros(n)
-        self.limit = np.zeros(n)
-        self.has_limit = np.zeros(n, dtype=bool)
-        self.lane_sx = np.zeros(n)
+        self.x = positions[:, 0].copy()
+        self.y = positions[:, 1].copy()
+        self.speed = np.array([o.speed for o in items], dtype=np.float64)
+        self.heading = np.array([o.heading for o in items], dtype=np.float64)
+        self.cos = np.cos(self.heading)
+        self.sin = np.sin(self.heading)
         self.is_vehicle = np.zeros(n, dtype=bool)
-        self.stock_kinematics = np.zeros(n, dtype=bool)
-        self.filled = np.zeros(n, dtype=bool)
-
-    def need(self, indices) -> bool:
-        """Fill the entries of ``indices`` (``-1`` ignored); ``False``: some item is not supported."""
-        todo = np.unique(indices[indices >= 0])
-        todo = todo[~self.filled[todo]].tolist()
-        if not todo:
-            return True
-        heading = []
-        for k in todo:
-            o = self.items[k]
-            self.speed[k] = o.speed
-            heading.append(o.heading)
-            if isinstance(o, Vehicle):
-                if type(o) not in VECTOR_TYPES:
-                    return False
-                self.is_vehicle[k] = True
-                self.target_speed[k] = getattr(o, "target_speed", 0)
-                lane = o.lane
-                info = axis_info(lane)
-                if info is None:
-                    return False
-                self.lane_sx[k] = info.sx
-                lim = lane.speed_limit
-                if lim is not None:
-                    self.has_limit[k] = True
-                    self.limit[k] = lim
-            self.stock_kinematics[k] = has_stock_kinematics(o)
-        heading = np.array(heading, dtype=np.float64)
-        self.cos[todo] = np.cos(heading)
-        self.sin[todo] = np.sin(heading)
-        self.filled[todo] = True
-        return True
+        self.is_vehicle[:n_veh] = True
+        self.ok = not any(isinstance(o, Vehicle) for o in items[n_veh:])
+        self.stock_kinematics = np.array([has_stock_kinematics(o) for o in items], dtype=bool)
+        target_speed = [getattr(v, "target_speed", 0) for v in vehicles]
+        lanes = [v.lane for v in vehicles]
+        infos = [axis_info(lane) for lane in lanes]
+        if any(info is None for info in infos):
+            self.ok = False
+            return
+        limits = [lane.speed_limit for lane in lanes]
+        pad = [0.0] * (n - n_veh)
+        self.target_speed = np.array(target_speed + pad, dtype=np.float64)
+        self.lane_sx = np.array([info.sx for info in infos] + pad, dtype=np.float64)
+        self.has_limit = np.array([lim is not None for lim in limits] + pad, dtype=bool)
+        self.limit = np.array(
+            [0.0 if lim is None else lim for lim in limits] + pad, dtype=np.float64
+        )
 
 
 def _idm_accelerations(data: _ItemData, ego, front, delta):
     """``IDMVehicle.acceleration(ego_vehicle=items[ego], front_vehicle=items[front])`` of a
     :class:`FastIDMVehicle` with exponent ``delta``, per row (``-1``: ``None``), as
-    :meth:`FastIDMVehicle.acceleration` computes it (``0`` when there is no vehicle ego)."""
+    :meth:`FastIDMVehicle.acceleration` computes it (``0`` when the ego is not a vehicle)."""
     cls = FastIDMVehicle
     items = data.items
     valid = ego >= 0
@@ -320,14 +302,16 @@ def _idm_accelerations(data: _ItemData, ego, front, delta):
     ets = data.target_speed[e]
     ets = _where(data.has_limit[e], _clip(ets, 0, data.limit[e]), ets)
     comfort = cls.COMFORT_ACC_MAX
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"):  # masked rows may hold anything
         acc = comfort * (1 - np.power(_where(sp < 0, 0.0, sp) / np.abs(_not_zero(ets)), delta))
         has_front = valid & (front >= 0)
         if has_front.any():
             f = np.maximum(front, 0)
+            # lane_distance_to on the ego's (axis) lane
             sx = data.lane_sx[e]
             d = (data.x[f] - sx) - (data.x[e] - sx)
             d = _where(np.abs(d) > 1e-2, d, _where(d >= 0, 1e-2, -1e-2))
+            # desired_gap: np.dot(ego.velocity - front.velocity, ego.direction)
             ce = data.cos[e]
             sne = data.sin[e]
             so = data.speed[f]
@@ -343,26 +327,48 @@ def _idm_accelerations(data: _ItemData, ego, front, delta):
     return _where(valid, acc, 0.0)
 
 
-def _mobil_decisions(road, items, candidates, data: _ItemData):
-    """The lane-change decision of ``IDMVehicle.change_lane_policy`` (timer elapsed, no lane change
-    in progress, no route) for each ``(k, vehicle)`` of ``candidates``, all at once.
+class _Neighbours:
+    """Front and rear neighbours of every vehicle on every lane (the per-``act`` lane index of
+    :class:`~safelane.sim.road.FastRoad`, queried for all vehicles at once), lazily per lane."""
 
-    Returns ``{k: new target lane index or None}``, or ``None`` (use the scalar code) when some
-    object involved is not supported. A decision only depends on kinematic state, which no
-    ``act`` changes; the caller applies it at the vehicle's turn in list order.
+    def __init__(self, road, lanes, data: _ItemData, n_veh: int):
+        self.road = road
+        self.lanes = lanes
+        self.xq = data.x[:n_veh]
+        self.iq = np.arange(n_veh, dtype=np.int64)
+        k = len(lanes)
+        self.front = np.full((k, n_veh), -1, dtype=np.int64)
+        self.rear = np.full((k, n_veh), -1, dtype=np.int64)
+        self.done = [False] * k
+
+    def need(self, ranks) -> None:
+        for j in set(ranks):
+            if not self.done[j]:
+                index, sx = self.lanes[j][0], self.lanes[j][1]
+                entry = self.road._lane_entry(self.road.network.get_lane(index))
+                self.front[j], self.rear[j] = _front_rear(entry, self.xq - sx, self.iq)
+                self.done[j] = True
+
+
+def _mobil_decisions(road, candidates, data: _ItemData, nb: _Neighbours, rank: dict):
+    """The lane-change decision of ``IDMVehicle.change_lane_policy`` (timer elapsed, no lane change
+    in progress, no route) of each ``(k, vehicle)`` of ``candidates``, all at once: ``{k: new
+    target lane index or None}``. A decision only depends on kinematic state, which no ``act``
+    changes; the caller applies it at the vehicle's turn in list order.
     """
     cls = FastIDMVehicle
     network = road.network
     get_lane = network.get_lane
-    rows = []  # (k, lane index)
+    rows = []  # (k, vehicle, candidate lane index)
+    xs = data.x
+    ys = data.y
     for k, v in candidates:
-        x, y = v.position.tolist()
+        x = float(xs[k])
+        y = float(ys[k])
         moving = not abs(v.speed) < 1
         for lane_index in network.side_lanes(v.lane_index):
             lane = get_lane(lane_index)
             info = axis_info(lane)
-            if info is None:
-                return None
             # AbstractLane.is_reachable_from on exact local coordinates
             s_l = x - info.sx
             if lane.forbidden or not (
@@ -377,37 +383,29 @@ def _mobil_decisions(road, items, candidates, data: _ItemData):
         return decisions
     m = len(rows)
     me = np.array([k for k, _, _ in rows], dtype=np.int64)
+    j_new = [rank[lane_index] for _, _, lane_index in rows]
+    j_old = [rank[v.lane_index] for _, v, _ in rows]
+    nb.need(j_new + j_old)
+    j_new = np.array(j_new, dtype=np.int64)
+    j_old = np.array(j_old, dtype=np.int64)
+    new_front = nb.front[j_new, me]
+    new_rear = nb.rear[j_new, me]
+    old_front = nb.front[j_old, me]
+    old_rear = nb.rear[j_old, me]
     delta = np.array([v.DELTA for _, v, _ in rows], dtype=np.float64)
-    px = data.x[me]
-    # neighbours on the candidate lane (new) and on the current lane (old)
-    new_front = np.empty(m, dtype=np.int64)
-    new_rear = np.empty(m, dtype=np.int64)
-    old_front = np.empty(m, dtype=np.int64)
-    old_rear = np.empty(m, dtype=np.int64)
-    groups: dict = {}
-    for r, (_, v, lane_index) in enumerate(rows):
-        groups.setdefault(lane_index, ([], []))[0].append(r)
-        groups.setdefault(v.lane_index, ([], []))[1].append(r)
-    for lane_index, (new_rows, old_rows) in groups.items():
-        lane = get_lane(lane_index)
-        entry = road._lane_entry(lane)
-        sx = axis_info(lane).sx
-        for sel, fr, re in ((new_rows, new_front, new_rear), (old_rows, old_front, old_rear)):
-            if sel:
-                sel = np.array(sel, dtype=np.int64)
-                s_q = px[sel] - sx
-                fr[sel] = _front_indices(entry, s_q, me[sel])
-                re[sel] = _rear_indices(entry, s_q)
-    if not data.need(np.concatenate([me, new_front, new_rear, old_front, old_rear])):
-        return None
-    # IDMVehicle.mobil
-    new_following_a = _idm_accelerations(data, new_rear, new_front, delta)
-    new_following_pred_a = _idm_accelerations(data, new_rear, me, delta)
+    # IDMVehicle.mobil: its six accelerations for every row in one call (rows are independent)
+    egos = np.concatenate([new_rear, new_rear, me, me, old_rear, old_rear])
+    fronts = np.concatenate([new_front, me, new_front, old_front, me, old_front])
+    accs = _idm_accelerations(data, egos, fronts, np.tile(delta, 6))
+    (
+        new_following_a,
+        new_following_pred_a,
+        self_pred_a,
+        self_a,
+        old_following_a,
+        old_following_pred_a,
+    ) = accs.reshape(6, m)
     unsafe = new_following_pred_a < -cls.LANE_CHANGE_MAX_BRAKING_IMPOSED
-    self_pred_a = _idm_accelerations(data, me, new_front, delta)
-    self_a = _idm_accelerations(data, me, old_front, delta)
-    old_following_a = _idm_accelerations(data, old_rear, me, delta)
-    old_following_pred_a = _idm_accelerations(data, old_rear, old_front, delta)
     jerk = (
         self_pred_a
         - self_a
@@ -443,15 +441,21 @@ def act(road) -> bool:
     n_veh = len(vehicles)
     if len(items) < n_veh or any(items[k] is not vehicles[k] for k in range(n_veh)):
         return False
-
     positions = road._sl_positions
     if positions is None:
         positions = np.array([o.position for o in items], dtype=np.float64).reshape(len(items), 2)
         road._sl_positions = positions
-    get_lane = network.get_lane
-    infos: dict = {}  # lane index -> AxisLane, for this call
+    data = _ItemData(items, vehicles, positions)
+    if not data.ok:
+        return False
+    rank = {lane[0]: j for j, lane in enumerate(lanes)}
+    lane_sx = [lane[1] for lane in lanes]
+    lane_thr = [axis_info(network.get_lane(lane[0])).after_end_threshold for lane in lanes]
+    nb = _Neighbours(road, lanes, data, n_veh)
+    xs = data.x.tolist()
 
     # Lane-change decisions of the IDM vehicles whose timer elapsed (MOBIL), computed together.
+    decisions = {}
     candidates = []
     for k, v in enumerate(vehicles):
         if (
@@ -463,110 +467,56 @@ def act(road) -> bool:
             and not (v.route and v.route[0][2] is not None)
             and _IDM_CONSTANTS.isdisjoint(v.__dict__)
         ):
-            tli = v.target_lane_index
-            t = infos.get(tli)
-            if t is None:
-                t = infos[tli] = axis_info(get_lane(tli))
-            if not float(v.position[0]) - t.sx > t.after_end_threshold:  # follow_road: no-op
+            j = rank[v.target_lane_index]
+            if not xs[k] - lane_sx[j] > lane_thr[j]:  # else follow_road acts first: scalar
                 candidates.append((k, v))
-    decisions = {}
-    if candidates:
-        data = _ItemData(items, positions)
-        decisions = _mobil_decisions(road, items, candidates, data)
-        if decisions is None:
-            decisions = {}
+    if len(candidates) >= MOBIL_BATCH_MIN:
+        decisions = _mobil_decisions(road, candidates, data, nb, rank)
 
-    # Phase 1 (lane decisions, and whole acts of other classes) in list order; the data of
-    # phase 2 is gathered in the same pass, after the vehicle's own decisions.
+    # Phase 1: lane decisions (and whole acts of other classes), in list order.
     rows = []
-    rv = []
-    xy = []
-    speed = []
-    heading = []
-    target_speed = []
+    j_cur = []
+    j_tgt = []
     delta = []
-    sy_t = []
-    h_t = []
-    sx_c = []
-    limit = []
-    has_limit = []
-    queries: dict = {}  # lane index -> [query, ...]
-    changing = []
-    n = 0
     for k, v in enumerate(vehicles):
         if type(v) is not FastIDMVehicle or not _IDM_CONSTANTS.isdisjoint(v.__dict__):
             v.act()
             continue
         if v.crashed:
             continue
-        tli = v.target_lane_index
-        t = infos.get(tli)
-        if t is None:
-            t = infos[tli] = axis_info(get_lane(tli))
-        x, y = v.position.tolist()
-        li = v.lane_index
         if k in decisions:  # IDMVehicle.change_lane_policy, decided above
             v.timer = 0
             target = decisions[k]
             if target is not None:
                 v.target_lane_index = target
         else:
-            if x - t.sx > t.after_end_threshold:  # else FastIDMVehicle.follow_road is a no-op
+            j = rank[v.target_lane_index]
+            if xs[k] - lane_sx[j] > lane_thr[j]:  # else FastIDMVehicle.follow_road is a no-op
                 v.follow_road()
             if v.enable_lane_change and (
-                li != v.target_lane_index or v.timer > v.LANE_CHANGE_DELAY
+                v.lane_index != v.target_lane_index or v.timer > v.LANE_CHANGE_DELAY
             ):
                 v.change_lane_policy()  # else a no-op
-        tli = v.target_lane_index
-        t = infos.get(tli)
-        if t is None:
-            t = infos[tli] = axis_info(get_lane(tli))
         rows.append(k)
-        rv.append(v)
-        xy.append((x, y))
-        speed.append(v.speed)
-        heading.append(v.heading)
-        target_speed.append(getattr(v, "target_speed", 0))
+        j_cur.append(rank[v.lane_index])
+        j_tgt.append(rank[v.target_lane_index])
         delta.append(v.DELTA)
-        sy_t.append(t.sy)
-        h_t.append(t.heading)
-        lane = v.lane
-        sx_c.append(axis_info(lane).sx)
-        lim = lane.speed_limit
-        has_limit.append(lim is not None)
-        limit.append(0.0 if lim is None else lim)
-        q = queries.get(li)
-        if q is None:
-            q = queries[li] = []
-        q.append(n)
-        if li != tli:
-            changing.append(n)
-            q = queries.get(tli)
-            if q is None:
-                q = queries[tli] = []
-            q.append(-len(changing))  # resolved below: query n + len(changing) - 1
-        n += 1
     if not rows:
         return True
 
-    # Phase 2: steering, neighbours and IDM accelerations of the IDM vehicles in ``rows``.
-    xy = np.array(xy, dtype=np.float64).reshape(n, 2)
-    px = xy[:, 0]
-    py = xy[:, 1]
-    speed = np.array(speed, dtype=np.float64)
-    heading = np.array(heading, dtype=np.float64)
-    target_speed = np.array(target_speed, dtype=np.float64)
-    delta = np.array(delta, dtype=np.float64)
-    sy_t = np.array(sy_t, dtype=np.float64)
-    h_t = np.array(h_t, dtype=np.float64)
-    sx_c = np.array(sx_c, dtype=np.float64)
-    limit = np.array(limit, dtype=np.float64)
-    has_limit = np.array(has_limit, dtype=bool)
-
+    # Phase 2: steering, front vehicles and IDM accelerations of the IDM vehicles in ``rows``.
+    n = len(rows)
     cls = FastIDMVehicle
+    r = np.array(rows, dtype=np.int64)
+    jt = np.array(j_tgt, dtype=np.int64)
+    jc = np.array(j_cur, dtype=np.int64)
+    speed = data.speed[r]
+    heading = data.heading[r]
+    sy_t = np.array([lane[2] for lane in lanes], dtype=np.float64)[jt]
+    h_t = np.array([lane[4] for lane in lanes], dtype=np.float64)[jt]
     # -- steering_control (FastIDMVehicle.steering_control on axis lanes), then act()'s clip
     nz_speed = _not_zero(speed)
-    lateral_speed_command = -cls.KP_LATERAL * (py - sy_t)
+    lateral_speed_command = -cls.KP_LATERAL * (data.y[r] - sy_t)
     heading_command = np.arcsin(_clip(lateral_speed_command / nz_speed, -1, 1))
     heading_ref = h_t + _clip(heading_command, -np.pi / 4, np.pi / 4)
     heading_rate_command = cls.KP_HEADING * (((heading_ref - heading + _PI) % _TWO_PI) - _PI)
@@ -574,74 +524,22 @@ def act(road) -> bool:
     steering_angle = np.arctan(2 * np.tan(slip_angle))
     max_angle = cls.MAX_STEERING_ANGLE
     steering = _clip(_clip(steering_angle, -max_angle, max_angle), -max_angle, max_angle)
-
-    # -- front vehicles: one query per row on its lane, one more per lane-changing row
-    n_q = n + len(changing)
-    q_rows = np.arange(n_q)
-    q_rows[n:] = changing
-    front = np.full(n_q, -1, dtype=np.int64)
-    rows_arr = np.array(rows, dtype=np.int64)
-    for li, qs in queries.items():
-        lane = get_lane(li)
-        info = axis_info(lane)
-        qs = np.array(qs, dtype=np.int64)
-        qs = _where(qs < 0, n - 1 - qs, qs)
-        r = q_rows[qs]
-        s_q = px[r] - info.sx
-        front[qs] = _front_indices(road._lane_entry(lane), s_q, rows_arr[r])
-
-    # -- item arrays (front candidates: vehicles and objects)
-    has_front = front >= 0
-    f_idx = np.maximum(front, 0)
-    used = np.unique(front[has_front]).tolist()
-    item_speed = np.zeros(len(items))
-    item_heading = np.zeros(len(items))
-    odd_kinematics = []
-    for k in used:
-        o = items[k]
-        item_speed[k] = o.speed
-        item_heading[k] = o.heading
-        if not has_stock_kinematics(o):
-            odd_kinematics.append(k)
-
-    # -- IDMVehicle.acceleration(ego=v, front), for each query
-    sp = speed[q_rows]
-    ets = target_speed[q_rows]
-    ets = _where(has_limit[q_rows], _clip(ets, 0, limit[q_rows]), ets)
-    nz = _not_zero(ets)
-    comfort = cls.COMFORT_ACC_MAX
-    base = _where(sp < 0, 0.0, sp) / np.abs(nz)
-    acc = comfort * (1 - np.power(base, delta[q_rows]))
-    if has_front.any():
-        sx = sx_c[q_rows]
-        d = (positions[f_idx, 0] - sx) - (px[q_rows] - sx)
-        d = _where(np.abs(d) > 1e-2, d, _where(d >= 0, 1e-2, -1e-2))
-        h_e = heading[q_rows]
-        ce = np.cos(h_e)
-        sne = np.sin(h_e)
-        h_f = item_heading[f_idx]
-        co = np.cos(h_f)
-        sno = np.sin(h_f)
-        so = item_speed[f_idx]
-        a = sp * ce - so * co
-        b = sp * sne - so * sno
-        dv = a * ce + b * sne
-        if odd_kinematics:
-            for q in np.flatnonzero(has_front & np.isin(front, odd_kinematics)).tolist():
-                dv[q] = projected_speed_difference(rv[q_rows[q]], items[front[q]])
-        ab = -cls.COMFORT_ACC_MAX * cls.COMFORT_ACC_MIN
-        d_star = cls.DISTANCE_WANTED + sp * cls.TIME_WANTED + sp * dv / (2 * math.sqrt(ab))
-        acc = _where(has_front, acc - comfort * np.power(d_star / d, 2), acc)
+    # -- IDM: front vehicle on the current lane and, while changing lane, on the target lane
+    ch = np.flatnonzero(jt != jc)
+    nb.need(j_cur + [j_tgt[c] for c in ch.tolist()])
+    egos = np.concatenate([r, r[ch]])
+    fronts = np.concatenate([nb.front[jc, r], nb.front[jt[ch], r[ch]]])
+    delta = np.array(delta, dtype=np.float64)
+    acc = _idm_accelerations(data, egos, fronts, np.concatenate([delta, delta[ch]]))
     acceleration = acc[:n]
-    if changing:
+    if ch.size:
         acc2 = acc[n:]
-        ch = np.array(changing, dtype=np.int64)
         current = acceleration[ch]
         acceleration[ch] = _where(acc2 < current, acc2, current)
     acceleration = _clip(acceleration, -cls.ACC_MAX, cls.ACC_MAX)
 
-    for v, st, ac in zip(rv, steering.tolist(), acceleration.tolist(), strict=True):
-        v.action = {"steering": st, "acceleration": ac}
+    for k, st, ac in zip(rows, steering.tolist(), acceleration.tolist(), strict=True):
+        vehicles[k].action = {"steering": st, "acceleration": ac}
     return True
 
 

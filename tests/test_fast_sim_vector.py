@@ -1,0 +1,163 @@
+"""The vectorised substep (``safelane.sim.substep``) against stock highway-env, bit for bit.
+
+``tests/test_fast_sim.py`` compares whole trajectories with the default settings. Here each
+vectorised path is forced on and off (the MOBIL batch threshold), checked to be really taken, and
+its pieces (neighbour search with ties, the collision separation filter) are compared with the
+stock functions directly.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+import highway_env
+import numpy as np
+import pytest
+from highway_env import utils
+from highway_env.road.road import Road
+from test_fast_sim import LATERAL, compare
+
+from safelane.sim import fast_sim_exact, make_highway, substep
+from safelane.sim import road as sim_road
+
+pytestmark = pytest.mark.skipif(
+    not (fast_sim_exact() and substep.VECTOR_EXACT),
+    reason=f"highway-env {highway_env.__version__} / this numpy build: vectorised path not used",
+)
+
+
+class _Spy:
+    """Count what the vectorised code paths did."""
+
+    def __init__(self, monkeypatch):
+        self.counts = {"act": 0, "mobil_rows": 0, "mobil_changes": 0, "separated": 0, "narrow": 0}
+        act, mobil, separated = substep.act, substep._mobil_decisions, sim_road._surely_separated
+
+        def spy_act(road):
+            done = act(road)
+            self.counts["act"] += bool(done)
+            return done
+
+        def spy_mobil(road, candidates, *args):
+            out = mobil(road, candidates, *args)
+            self.counts["mobil_rows"] += len(candidates)
+            self.counts["mobil_changes"] += sum(t is not None for t in out.values())
+            return out
+
+        def spy_separated(*args):
+            out = separated(*args)
+            self.counts["separated"] += int(out.sum())
+            self.counts["narrow"] += int((~out).sum())
+            return out
+
+        monkeypatch.setattr(substep, "act", spy_act)
+        monkeypatch.setattr(substep, "_mobil_decisions", spy_mobil)
+        monkeypatch.setattr(sim_road, "_surely_separated", spy_separated)
+
+
+@pytest.mark.parametrize("batch_min", [1, 10**9], ids=["mobil-batch", "mobil-scalar"])
+@pytest.mark.parametrize(
+    "config, seed",
+    [
+        ({"vehicles_count": 60, "vehicles_density": 1.5}, 21),
+        ({"vehicles_count": 70, "lanes_count": 5, "action": LATERAL}, 22),
+        ({"vehicles_count": 50, "vehicles_density": 3, "lanes_count": 2, "duration": 20}, 23),
+    ],
+    ids=["60veh", "5lanes", "dense-2lanes"],
+)
+def test_vector_paths_identical(monkeypatch, batch_min, config, seed):
+    monkeypatch.setattr(substep, "MOBIL_BATCH_MIN", batch_min)
+    spy = _Spy(monkeypatch)
+    compare("highway-fast-v0", config, seed, steps=21)
+    c = spy.counts
+    assert c["act"] > 0, "the vectorised act must be used"
+    assert c["separated"] > 0 and c["narrow"] > 0, c
+    if batch_min == 1:
+        assert c["mobil_rows"] > 0 and c["mobil_changes"] > 0, c
+    else:
+        assert c["mobil_rows"] == 0
+
+
+def test_idm_ego_with_mobil_batch(monkeypatch):
+    monkeypatch.setattr(substep, "MOBIL_BATCH_MIN", 1)
+    config = {"action": LATERAL, "vehicles_count": 40, "vehicles_density": 2.0}
+    compare("highway-fast-v0", config, 24, steps=21, idm_target_speed=30.0)
+
+
+def test_highway_v0_more_vehicles_mobil_batch(monkeypatch):
+    """highway-v0's 15 substeps per action, more vehicles than the default, batch forced."""
+    monkeypatch.setattr(substep, "MOBIL_BATCH_MIN", 1)
+    compare("highway-v0", {"duration": 4, "vehicles_count": 70}, 25, steps=5)
+
+
+def test_neighbour_tables_match_stock_with_ties():
+    """``_Neighbours`` (searchsorted on the lane index) gives the stock ``neighbour_vehicles``
+    answers, also when several vehicles share the same longitudinal coordinate."""
+    env = make_highway("highway-fast-v0", {"vehicles_count": 40})
+    env.reset(seed=3)
+    road = env.unwrapped.road
+    vehicles = road.vehicles
+    rng = np.random.default_rng(0)
+    # create exact ties of x (same and other lanes), including with the querying vehicle
+    for v in vehicles[1::3]:
+        other = vehicles[int(rng.integers(len(vehicles)))]
+        v.position[0] = other.position[0]
+    for v in vehicles:
+        v.on_state_update()
+    road._sl_active = True
+    try:
+        lanes = road.network._axis_lanes()
+        items = [v for v in vehicles + road.objects]
+        road._sl_items = items
+        positions = np.array([o.position for o in items], dtype=np.float64)
+        data = substep._ItemData(items, vehicles, positions)
+        nb = substep._Neighbours(road, lanes, data, len(vehicles))
+        nb.need(range(len(lanes)))
+        for j, lane in enumerate(lanes):
+            for k, v in enumerate(vehicles):
+                front, rear = Road.neighbour_vehicles(road, v, lane[0])
+                got_f = nb.front[j, k]
+                got_r = nb.rear[j, k]
+                assert (items[got_f] if got_f >= 0 else None) is front, (j, k)
+                assert (items[got_r] if got_r >= 0 else None) is rear, (j, k)
+    finally:
+        road._sl_active = False
+        road._sl_items = None
+        road._sl_entries = {}
+    env.close()
+
+
+def test_separation_filter_never_skips_a_stock_collision():
+    """Pairs that ``_surely_separated`` skips are pairs where the stock polygon test finds neither
+    an intersection nor a future intersection."""
+    env = make_highway("highway-fast-v0", {"vehicles_count": 2})
+    env.reset(seed=0)
+    a, b = env.unwrapped.road.vehicles[:2]
+    rng = np.random.default_rng(1)
+    dt = 1 / 5
+    skipped = 0
+    for _ in range(3000):
+        a.position = np.array([rng.uniform(0, 300), rng.choice([0.0, 4.0, 8.0])])
+        b.position = a.position + np.array([rng.uniform(-8, 8), rng.uniform(-5, 5)])
+        a.heading, b.heading = rng.normal(0, 0.15, 2).tolist()
+        a.speed, b.speed = rng.uniform(0, 35, 2).tolist()
+        positions = np.array([a.position, b.position])
+        speed = np.array([a.speed, b.speed])
+        sep = sim_road._surely_separated(
+            [a, b], positions, speed, np.array([0]), np.array([1]), dt
+        )[0]
+        if sep:
+            skipped += 1
+            inter, will, _ = utils.are_polygons_intersecting(
+                a.polygon(), b.polygon(), a.velocity * dt, b.velocity * dt
+            )
+            assert not inter and not will
+    assert skipped > 500
+    env.close()
+
+
+def test_vector_exact_checks():
+    assert substep.VECTOR_EXACT
+    assert substep._check_vector_exact()
