@@ -12,6 +12,9 @@ an accelerated subclass that adds no state:
 * ``KinematicObservation`` -> :class:`~safelane.sim.observation.FastKinematicObservation` (no
   pandas).
 
+With these classes, each simulation substep (``Road.act`` and ``Road.step``) runs vectorised across
+vehicles (:mod:`safelane.sim.substep`), in the stock order of operations.
+
 Objects of any other class (a custom ``other_vehicles_type``, another observation type, ...) are
 left as they are and run the stock code. The exactness arguments are in each module's docstring;
 they rely on highway-env's implementation, hence :data:`FAST_SIM_VERIFIED_VERSIONS`.

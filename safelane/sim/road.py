@@ -24,8 +24,12 @@ Collisions: ``Road.step`` tests every pair with an exact but slow check that sta
 "spherical pre-check" (``norm(d) > r``: nothing happens). :class:`FastRoad` runs a vectorised,
 conservative version of that pre-check (with a relative margin of ``1e-9``, far above the few ulps
 by which a vectorised squared distance can differ from ``np.linalg.norm``) and calls the unchanged
-stock ``handle_collisions`` on the remaining pairs, in the stock order. Skipped pairs are exactly
-those for which the stock code would have returned without side effects.
+stock ``handle_collisions`` on the remaining pairs, in the stock order. Of these, the pairs whose
+rectangles are apart by more than ``1e-6`` m (plus a ``1e-9`` relative margin) on the longitudinal
+or lateral axis of the first vehicle, even when widened by the relative displacement over ``dt``,
+are skipped as well (:func:`_surely_separated`): the stock separating-axis test checks these axes
+and finds neither an intersection nor a future one. Skipped pairs are exactly those for which the
+stock code would have returned without side effects.
 """
 
 from __future__ import annotations

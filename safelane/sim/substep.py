@@ -11,17 +11,28 @@ changes. What an ``IDMVehicle.act`` writes is its own ``target_lane_index`` and 
 decisions: ``follow_road`` and ``change_lane_policy``) and its own ``action``. The only state of
 *other* vehicles that an ``act`` reads and that another ``act`` writes is ``target_lane_index``
 (``change_lane_policy`` aborts a lane change when another vehicle targets the same lane), and no
-``act`` reads another vehicle's ``action``. Hence :func:`act` runs in two phases:
+``act`` reads another vehicle's ``action``. Hence :func:`act` runs in phases:
 
-1. in list order, the lane decisions, scalar (:class:`~safelane.sim.vehicles.FastIDMVehicle`
-   methods), and only for the vehicles where they are not a no-op (a lane change in progress, the
-   lane-change timer elapsed, the end of the lane reached), plus the whole ``act()`` of any vehicle
-   that is not a plain ``FastIDMVehicle`` (the ego);
-2. for all remaining IDM vehicles at once: steering control, neighbour search (front vehicle on the
-   current and, while changing lane, target lane) and IDM accelerations, as numpy arrays.
+0. the MOBIL decisions (``change_lane_policy`` with the lane-change timer elapsed and no lane change
+   in progress) of all vehicles concerned, as arrays, when there are at least
+   :data:`MOBIL_BATCH_MIN` of them: a decision only reads kinematic state (neighbours, speeds,
+   headings, lanes, target speeds), never another vehicle's decision;
+1. in list order: each vehicle's lane decisions, i.e. the decision of phase 0 applied (``timer = 0``
+   and the new target lane) or, where it is not a no-op, the scalar
+   :class:`~safelane.sim.vehicles.FastIDMVehicle` method (a lane change in progress, whose abort
+   test reads the other vehicles' target lanes, hence the order; the end of the lane; MOBIL below
+   the batch threshold), plus the whole ``act()`` of any vehicle that is not a plain
+   ``FastIDMVehicle`` (the ego);
+2. for all the IDM vehicles at once: steering control, front vehicle on the current and, while
+   changing lane, target lane (one ``searchsorted`` per lane on the per-``act`` lane index of
+   :class:`~safelane.sim.road.FastRoad`, with the stock tie-breaking), IDM accelerations.
 
-Every vehicle sees the same values as in the stock loop, because phase 2 only reads kinematic state
-and each vehicle's own (final) ``target_lane_index``.
+Every vehicle sees the same values as in the stock loop, because phases 0 and 2 only read kinematic
+state and each vehicle's own (final) ``target_lane_index``.
+
+:func:`kinematic_step` moves all vehicles at once (``Vehicle.clip_actions``, ``Vehicle.step``, the
+lane of ``on_state_update``); vehicles do not interact during ``Road.step`` before the collision
+checks, which :class:`~safelane.sim.road.FastRoad` runs afterwards, pair by pair in the stock order.
 
 **Why the floats are the same.** Each array expression is the stock scalar expression, operation for
 operation, in the same order (IEEE ``+ - * /``, ``sqrt`` and ``abs`` are correctly rounded or exact,
@@ -35,9 +46,13 @@ and special values (numpy may use SIMD kernels for arrays; on the builds checked
 code as for scalars, and ``np.dot`` of two 2-vectors is ``a0*b0 + a1*b1`` without a fused
 multiply-add). If any check fails, :data:`VECTOR_EXACT` is False and the scalar paths are used.
 
-What stays scalar: lane decisions (MOBIL), ``handle_collisions`` on the pairs left by the broad phase
-(see :mod:`safelane.sim.road`), vehicle impacts, anything with a NaN, the vehicles' own Python
-attributes (each vehicle's position array is updated in place, as in ``Vehicle.step``).
+What stays scalar, and why: the ego's ``act`` (``ControlledVehicle``/``MDPVehicle`` code, one
+vehicle); a lane change in progress (its abort loop depends on list order); MOBIL below
+:data:`MOBIL_BATCH_MIN` vehicles (numpy's per-call overhead exceeds the scalar cost); the polygon
+test of ``handle_collisions`` on the pairs the broad phases of :mod:`safelane.sim.road` keep (rare,
+and its separating-axis arithmetic with ``np.dot``/``@`` is not reproduced); impacts, NaNs, the
+writes to each vehicle's Python attributes (position arrays are updated in place, as in
+``Vehicle.step``).
 """
 
 from __future__ import annotations
@@ -45,7 +60,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from highway_env import utils
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
@@ -143,9 +157,11 @@ def _not_zero(x, eps=1e-2):
 
 # ------------------------------------------------------------------ which vehicles
 
-#: Vehicle classes whose ``act``/``step`` this module knows (the stock fast classes and the ones
-#: registered by :func:`register_vector_type`): ``act`` of any of them only writes the vehicle's own
-#: lane decisions and action, and reads no other vehicle's ``action``.
+#: Vehicle classes whose ``act`` keeps the contract the two phases rely on (the fast classes and
+#: the ones registered by :func:`register_vector_type`): it writes only the vehicle's own lane
+#: decisions (``target_lane_index``, ``timer``) and ``action``; it changes no position, speed,
+#: heading, lane or ``target_speed`` of any vehicle; it reads no other vehicle's ``action``.
+#: Their ``lane_distance_to``/``direction``/``velocity`` are those of the fast vehicle classes.
 VECTOR_TYPES: set[type] = {FastIDMVehicle, FastMDPVehicle}
 
 # Vehicles whose step is ``_fast_kinematic_step`` (after ``timer += dt`` for IDM vehicles).
@@ -178,12 +194,15 @@ _IDM_CONSTANTS = frozenset(
         "lane_distance_to",
     }
 )
-_STEP_CONSTANTS = frozenset({"MAX_SPEED", "MIN_SPEED", "LENGTH", "step", "clip_actions"})
+_STEP_CONSTANTS = frozenset(
+    {"MAX_SPEED", "MIN_SPEED", "LENGTH", "step", "clip_actions", "on_state_update"}
+)
 
 
-def register_vector_type(cls: type, kinematic_step: bool | None = None) -> type:
+def register_vector_type(cls: type) -> type:
     """Declare that ``cls`` (a subclass of a fast vehicle class) keeps the contract of
-    :data:`VECTOR_TYPES`; its ``act`` runs scalar in phase 1."""
+    :data:`VECTOR_TYPES`; its ``act`` runs scalar in phase 1 (its ``step`` is vectorised if it is
+    the fast classes' one)."""
     VECTOR_TYPES.add(cls)
     return cls
 
@@ -424,7 +443,8 @@ def act(road) -> bool:
     applicable. Must be called with the road's neighbour index active."""
     vehicles = road.vehicles
     network = road.network
-    lanes = network._axis_lanes()
+    axis_lanes = getattr(network, "_axis_lanes", None)  # a FastRoadNetwork
+    lanes = axis_lanes() if axis_lanes is not None else None
     if lanes is None:
         return False
     if road.neighbour_vehicles_connected_lanes and not all(
@@ -546,62 +566,67 @@ def act(road) -> bool:
 # ------------------------------------------------------------------ Road.step (kinematics)
 
 
+def _step_consts(cls: type):
+    """``(timer, MAX_SPEED, MIN_SPEED, LENGTH / 2)`` for a class whose ``step`` is known, else None."""
+    consts = _STEP_CLASS_CONSTS.get(cls, 0)
+    if consts == 0:
+        timer = _timer_step(cls)
+        consts = None if timer is None else (timer, cls.MAX_SPEED, cls.MIN_SPEED, cls.LENGTH / 2)
+        _STEP_CLASS_CONSTS[cls] = consts
+    return consts
+
+
+_STEP_CLASS_CONSTS: dict = {}
+
+
 def kinematic_step(road, dt: float) -> None:
-    """``vehicle.step(dt)`` for every vehicle of the road, vectorised where the class allows."""
+    """``vehicle.step(dt)`` for every vehicle of the road, as arrays when every vehicle's ``step``
+    is :meth:`FastIDMVehicle.step`/:meth:`FastMDPVehicle.step` (``timer += dt``, then
+    ``Vehicle.step``); otherwise each vehicle steps on its own, in list order."""
     vehicles = road.vehicles
     network = road.network
-    lanes = network._axis_lanes() if not road.record_history else None
-    rows = []
-    if lanes is not None and VECTOR_EXACT:
-        for v in vehicles:
-            timer = _timer_step(type(v))
-            if timer is None or not _STEP_CONSTANTS.isdisjoint(v.__dict__):
-                v.step(dt)
-            else:
-                rows.append(v)
-    else:
+    axis_lanes = getattr(network, "_axis_lanes", None)  # a FastRoadNetwork
+    lanes = None
+    if axis_lanes is not None and VECTOR_EXACT and not road.record_history:
+        lanes = axis_lanes()
+    consts = None
+    if lanes is not None:
+        consts = [_step_consts(type(v)) for v in vehicles]
+        if None in consts or not all(_STEP_CONSTANTS.isdisjoint(v.__dict__) for v in vehicles):
+            consts = None
+    if consts is None:
         for v in vehicles:
             v.step(dt)
         return
-    if not rows:
+    n = len(vehicles)
+    if not n:
         return
-    n = len(rows)
-    speed = []
-    heading = []
-    steer = []
-    acc = []
-    crashed = []
-    consts = []
-    for v in rows:
-        cls = type(v)
-        if _timer_step(cls):
-            v.timer += dt
-        speed.append(v.speed)
-        heading.append(v.heading)
-        if v.crashed:
-            crashed.append(True)
-            steer.append(0.0)  # clip_actions overwrites a crashed vehicle's commands
-            acc.append(0.0)
-        else:
-            crashed.append(False)
-            # clip_actions: float() of the commands
-            action = v.action
-            steer.append(float(action["steering"]))
-            acc.append(float(action["acceleration"]))
-        consts.append((v.MAX_SPEED, v.MIN_SPEED, v.LENGTH / 2))
-    speed = np.array(speed, dtype=np.float64)
-    heading = np.array(heading, dtype=np.float64)
-    steer = np.array(steer, dtype=np.float64)
-    acc = np.array(acc, dtype=np.float64)
-    crashed = np.array(crashed, dtype=bool)
-    consts = np.array(consts, dtype=np.float64).reshape(n, 3)
+    consts = np.array([c[1:] for c in consts], dtype=np.float64).reshape(n, 3)
     max_speed = consts[:, 0]
     min_speed = consts[:, 1]
     half_length = consts[:, 2]
-    position = np.array([v.position for v in rows], dtype=np.float64).reshape(n, 2)
+    speed = np.array([v.speed for v in vehicles], dtype=np.float64)
+    heading = np.array([v.heading for v in vehicles], dtype=np.float64)
+    crashed = np.array([bool(v.crashed) for v in vehicles], dtype=bool)
+    actions = [v.action for v in vehicles]
+    # clip_actions: float() of the commands (those of a crashed vehicle are overwritten first)
+    steer = np.array(
+        [
+            0.0 if c else float(a["steering"])
+            for a, c in zip(actions, crashed.tolist(), strict=True)
+        ],
+        dtype=np.float64,
+    )
+    acc = np.array(
+        [
+            0.0 if c else float(a["acceleration"])
+            for a, c in zip(actions, crashed.tolist(), strict=True)
+        ],
+        dtype=np.float64,
+    )
+    position = np.array([v.position for v in vehicles], dtype=np.float64).reshape(n, 2)
 
     # Vehicle.clip_actions
-    steer = _where(crashed, 0.0, steer)
     acc = _where(crashed, -1.0 * speed, acc)
     over = speed > max_speed
     cap = 1.0 * (max_speed - speed)
@@ -616,38 +641,7 @@ def kinematic_step(road, dt: float) -> None:
     new_heading = heading + speed * np.sin(beta) / half_length * dt
     new_speed = speed + acc * dt
 
-    impacted = []
-    for r, (v, st, ac, x, y, h, s) in enumerate(
-        zip(
-            rows,
-            steer.tolist(),
-            acc.tolist(),
-            new_x.tolist(),
-            new_y.tolist(),
-            new_heading.tolist(),
-            new_speed.tolist(),
-            strict=True,
-        )
-    ):
-        action = v.action
-        action["steering"] = st
-        action["acceleration"] = ac
-        p = v.position
-        p[0] = x
-        p[1] = y
-        if v.impact is not None:
-            p += v.impact
-            v.crashed = True
-            v.impact = None
-            impacted.append(r)
-        v.heading = h
-        v.speed = s
-    if impacted:
-        for r in impacted:
-            new_x[r] = rows[r].position[0]
-            new_y[r] = rows[r].position[1]
-
-    # Vehicle.on_state_update: FastRoadNetwork.get_closest_lane_index, for all rows at once
+    # Vehicle.on_state_update: FastRoadNetwork.get_closest_lane_index, for all vehicles at once
     lane_sx = np.array([lane[1] for lane in lanes])
     lane_sy = np.array([lane[2] for lane in lanes])
     lane_len = np.array([lane[3] for lane in lanes])
@@ -659,13 +653,41 @@ def kinematic_step(road, dt: float) -> None:
     dist = np.abs(r_) + _where(t1 < 0, 0.0, t1) + _where(t2 < 0, 0.0, t2) + (1.0 * angle)[:, None]
     best = np.argmin(dist, axis=1).tolist()
     bad = _isnan(dist).any(axis=1).tolist()
-    get_lane = network.get_lane
-    for v, k, nan in zip(rows, best, bad, strict=True):
+    lane_objs = [network.get_lane(lane[0]) for lane in lanes]
+
+    timers = [_STEP_CLASS_CONSTS[type(v)][0] for v in vehicles]
+    rows = zip(
+        vehicles,
+        timers,
+        actions,
+        steer.tolist(),
+        acc.tolist(),
+        new_x.tolist(),
+        new_y.tolist(),
+        new_heading.tolist(),
+        new_speed.tolist(),
+        best,
+        bad,
+        strict=True,
+    )
+    for v, timer, action, st, ac, x, y, h, sp, k, nan in rows:
+        if timer:
+            v.timer += dt  # IDMVehicle.step
+        action["steering"] = st
+        action["acceleration"] = ac
+        p = v.position
+        p[0] = x
+        p[1] = y
+        v.heading = h
+        v.speed = sp
+        if v.impact is not None:
+            p += v.impact
+            v.crashed = True
+            v.impact = None
+            nan = True  # the lane depends on the moved position: scalar
         if nan:
-            v.lane_index = network.get_closest_lane_index(v.position, v.heading)
+            v.lane_index = network.get_closest_lane_index(p, h)
+            v.lane = network.get_lane(v.lane_index)
         else:
             v.lane_index = lanes[k][0]
-        v.lane = get_lane(v.lane_index)
-
-
-_ = utils  # highway_env.utils: the stock helpers reproduced above (not_zero, wrap_to_pi)
+            v.lane = lane_objs[k]
