@@ -161,3 +161,28 @@ def test_separation_filter_never_skips_a_stock_collision():
 def test_vector_exact_checks():
     assert substep.VECTOR_EXACT
     assert substep._check_vector_exact()
+
+
+def test_array_helpers_match_scalar_semantics():
+    """``_clip``/``_clip_nan_bounds``/``_not_zero`` reproduce the scalar helpers, signed zeros
+    and NaN included."""
+    import itertools
+    import math
+
+    from safelane.sim import _exact
+
+    def same(a, b):
+        return np.float64(a).tobytes() == np.float64(b).tobytes() or (a != a and b != b)
+
+    values = [-0.0, 0.0, 0.25, -0.25, 1.0, -1.0, 3.0, -3.0, 1e-3, -1e-3, math.inf, -math.inf]
+    xs = np.array([*values, math.nan])
+    for lo, hi in itertools.product(values, repeat=2):
+        got = substep._clip(xs, lo, hi)
+        for x, g in zip(xs.tolist(), got.tolist(), strict=True):
+            assert same(g, _exact.clip(x, lo, hi)), (x, lo, hi)
+    for lo, hi in itertools.product([*values, math.nan], repeat=2):
+        got = substep._clip_nan_bounds(xs, lo, hi)
+        for x, g in zip(xs.tolist(), got.tolist(), strict=True):
+            assert same(g, _exact.clip(x, lo, hi)), (x, lo, hi)
+    for x, g in zip(xs.tolist(), substep._not_zero(xs).tolist(), strict=True):
+        assert same(g, utils.not_zero(x)), x

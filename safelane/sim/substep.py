@@ -19,10 +19,11 @@ decisions: ``follow_road`` and ``change_lane_policy``) and its own ``action``. T
    headings, lanes, target speeds), never another vehicle's decision;
 1. in list order: each vehicle's lane decisions, i.e. the decision of phase 0 applied (``timer = 0``
    and the new target lane) or, where it is not a no-op, the scalar
-   :class:`~safelane.sim.vehicles.FastIDMVehicle` method (a lane change in progress, whose abort
-   test reads the other vehicles' target lanes, hence the order; the end of the lane; MOBIL below
-   the batch threshold), plus the whole ``act()`` of any vehicle that is not a plain
-   ``FastIDMVehicle`` (the ego);
+   :class:`~safelane.sim.vehicles.FastIDMVehicle` method (the end of the lane; MOBIL below the
+   batch threshold), or, for a lane change in progress, its abort test (it reads the other
+   vehicles' target lanes, hence the order: the vehicles it looks at are selected from an array of
+   target-lane ranks kept up to date along the loop, the distance test stays scalar); plus the
+   whole ``act()`` of any vehicle that is not a plain ``FastIDMVehicle`` (the ego);
 2. for all the IDM vehicles at once: steering control, front vehicle on the current and, while
    changing lane, target lane (one ``searchsorted`` per lane on the per-``act`` lane index of
    :class:`~safelane.sim.road.FastRoad`, with the stock tie-breaking), IDM accelerations.
@@ -47,7 +48,7 @@ code as for scalars, and ``np.dot`` of two 2-vectors is ``a0*b0 + a1*b1`` withou
 multiply-add). If any check fails, :data:`VECTOR_EXACT` is False and the scalar paths are used.
 
 What stays scalar, and why: the ego's ``act`` (``ControlledVehicle``/``MDPVehicle`` code, one
-vehicle); a lane change in progress (its abort loop depends on list order); MOBIL below
+vehicle); the gap test of a lane-change abort (a few vehicles, in list order); MOBIL below
 :data:`MOBIL_BATCH_MIN` vehicles (numpy's per-call overhead exceeds the scalar cost); the polygon
 test of ``handle_collisions`` on the pairs the broad phases of :mod:`safelane.sim.road` keep (rare,
 and its separating-axis arithmetic with ``np.dot``/``@`` is not reproduced); impacts, NaNs, the
@@ -144,10 +145,17 @@ _isnan = np.isnan
 
 
 def _clip(x, lo, hi):
-    """:func:`safelane.sim._exact.clip` (= ``np.clip`` on a scalar) element-wise."""
+    """:func:`safelane.sim._exact.clip` (= ``np.clip`` on a scalar) element-wise, for bounds that
+    are not NaN: ``x == x and not x >= lo`` is then ``x < lo``, and likewise for ``hi``."""
+    x = _where(x < lo, lo, x)
+    return _where(x > hi, hi, x)
+
+
+def _clip_nan_bounds(x, lo, hi):
+    """:func:`safelane.sim._exact.clip` element-wise, for any bounds (NaN included)."""
     notnan = x == x
     x = _where(notnan & ~(x >= lo), lo, x)
-    return _where(notnan & ~(x <= hi), hi, x)
+    return _where((x == x) & ~(x <= hi), hi, x)
 
 
 def _not_zero(x, eps=1e-2):
@@ -203,6 +211,8 @@ def register_vector_type(cls: type) -> type:
     """Declare that ``cls`` (a subclass of a fast vehicle class) keeps the contract of
     :data:`VECTOR_TYPES`; its ``act`` runs scalar in phase 1 (its ``step`` is vectorised if it is
     the fast classes' one)."""
+    if not issubclass(cls, (FastIDMVehicle, FastMDPVehicle)):
+        raise TypeError(f"{cls!r} is not a subclass of a fast vehicle class")
     VECTOR_TYPES.add(cls)
     return cls
 
@@ -234,42 +244,6 @@ def _timer_step(cls: type):
 #: decisions are computed as arrays (below it, the scalar ``change_lane_policy`` runs; both give the
 #: same result, the tests run both).
 MOBIL_BATCH_MIN = 2
-
-
-def _lane_arrays(entry):
-    arrays = entry.arrays
-    if arrays is None:
-        S = np.array(entry.s, dtype=np.float64)
-        idx = np.array(entry.idx, dtype=np.int64)
-        last = np.searchsorted(S, S, "right") - 1
-        first = np.searchsorted(S, S, "left")
-        arrays = entry.arrays = (S, idx, last, first)
-    return arrays
-
-
-def _front_rear(entry, s_q, iq):
-    """Item indices of the front and rear neighbours of queries ``(s_q, iq)`` on one lane (-1: none).
-
-    Same result as :meth:`FastRoad.neighbour_vehicles` (itself the stock loop): front, the last
-    object in list order among the smallest ``s >= s_q``, skipping the querying item ``iq``; rear,
-    the first object in list order among the largest ``s < s_q`` (``iq`` has ``s == s_q``). A NaN
-    ``s_q`` has neither.
-    """
-    S, idx, last, first = _lane_arrays(entry)
-    n = S.size
-    if n == 0:
-        none = np.full(s_q.shape, -1, dtype=np.int64)
-        return none, none
-    nan = _isnan(s_q)
-    i = np.searchsorted(S, s_q, "left")
-    m = last[np.minimum(i, n - 1)]
-    cand = idx[m]
-    prev = idx[np.maximum(m - 1, 0)]
-    nxt = idx[last[np.minimum(m + 1, n - 1)]]
-    front = _where(cand != iq, cand, _where(m > i, prev, _where(m + 1 < n, nxt, -1)))
-    front = _where((i >= n) | nan, -1, front)
-    rear = _where((i > 0) & ~nan, idx[first[np.maximum(i - 1, 0)]], -1)
-    return front, rear
 
 
 class _ItemData:
@@ -319,54 +293,112 @@ def _idm_accelerations(data: _ItemData, ego, front, delta):
     valid &= data.is_vehicle[e]
     sp = data.speed[e]
     ets = data.target_speed[e]
-    ets = _where(data.has_limit[e], _clip(ets, 0, data.limit[e]), ets)
+    ets = _where(data.has_limit[e], _clip_nan_bounds(ets, 0, data.limit[e]), ets)
     comfort = cls.COMFORT_ACC_MAX
-    with np.errstate(all="ignore"):  # masked rows may hold anything
-        acc = comfort * (1 - np.power(_where(sp < 0, 0.0, sp) / np.abs(_not_zero(ets)), delta))
-        has_front = valid & (front >= 0)
-        if has_front.any():
-            f = np.maximum(front, 0)
-            # lane_distance_to on the ego's (axis) lane
-            sx = data.lane_sx[e]
-            d = (data.x[f] - sx) - (data.x[e] - sx)
-            d = _where(np.abs(d) > 1e-2, d, _where(d >= 0, 1e-2, -1e-2))
-            # desired_gap: np.dot(ego.velocity - front.velocity, ego.direction)
-            ce = data.cos[e]
-            sne = data.sin[e]
-            so = data.speed[f]
-            a = sp * ce - so * data.cos[f]
-            b = sp * sne - so * data.sin[f]
-            dv = a * ce + b * sne
-            odd = has_front & ~(data.stock_kinematics[e] & data.stock_kinematics[f])
-            for q in np.flatnonzero(odd).tolist():
-                dv[q] = projected_speed_difference(items[ego[q]], items[front[q]])
-            ab = -cls.COMFORT_ACC_MAX * cls.COMFORT_ACC_MIN
-            d_star = cls.DISTANCE_WANTED + sp * cls.TIME_WANTED + sp * dv / (2 * math.sqrt(ab))
-            acc = _where(has_front, acc - comfort * np.power(d_star / d, 2), acc)
+    # (masked rows compute on the data of item 0: finite values, no division by zero)
+    acc = comfort * (1 - np.power(_where(sp < 0, 0.0, sp) / np.abs(_not_zero(ets)), delta))
+    has_front = valid & (front >= 0)
+    if has_front.any():
+        f = np.maximum(front, 0)
+        # lane_distance_to on the ego's (axis) lane
+        sx = data.lane_sx[e]
+        d = (data.x[f] - sx) - (data.x[e] - sx)
+        d = _where(np.abs(d) > 1e-2, d, _where(d >= 0, 1e-2, -1e-2))
+        # desired_gap: np.dot(ego.velocity - front.velocity, ego.direction)
+        ce = data.cos[e]
+        sne = data.sin[e]
+        so = data.speed[f]
+        a = sp * ce - so * data.cos[f]
+        b = sp * sne - so * data.sin[f]
+        dv = a * ce + b * sne
+        odd = has_front & ~(data.stock_kinematics[e] & data.stock_kinematics[f])
+        for q in np.flatnonzero(odd).tolist():
+            dv[q] = projected_speed_difference(items[ego[q]], items[front[q]])
+        ab = -cls.COMFORT_ACC_MAX * cls.COMFORT_ACC_MIN
+        d_star = cls.DISTANCE_WANTED + sp * cls.TIME_WANTED + sp * dv / (2 * math.sqrt(ab))
+        acc = _where(has_front, acc - comfort * np.power(d_star / d, 2), acc)
     return _where(valid, acc, 0.0)
 
 
 class _Neighbours:
-    """Front and rear neighbours of every vehicle on every lane (the per-``act`` lane index of
-    :class:`~safelane.sim.road.FastRoad`, queried for all vehicles at once), lazily per lane."""
+    """Front and rear neighbours of every vehicle on every lane, as ``Road.neighbour_vehicles``
+    finds them (``front[j, k]``, ``rear[j, k]``: item index, ``-1`` for none), for all lanes and
+    vehicles at once (computed on first use; positions do not change during ``act``).
+
+    As in :meth:`~safelane.sim.road.FastRoad._lane_entry`, the objects on lane ``j`` are those
+    that pass ``on_lane(margin=1)`` on exact coordinates, ordered by ``s`` then by list position;
+    one ``lexsort`` orders them together with the queries (a query before the objects of equal
+    ``s``), which gives for each query the index ``bisect_left`` would. The front is the last
+    object in list order among the smallest ``s >= s_q``, skipping the querying vehicle; the rear
+    the first one among the largest ``s < s_q``. A NaN ``s_q`` has neither.
+    """
 
     def __init__(self, road, lanes, data: _ItemData, n_veh: int):
         self.road = road
         self.lanes = lanes
-        self.xq = data.x[:n_veh]
-        self.iq = np.arange(n_veh, dtype=np.int64)
-        k = len(lanes)
-        self.front = np.full((k, n_veh), -1, dtype=np.int64)
-        self.rear = np.full((k, n_veh), -1, dtype=np.int64)
-        self.done = [False] * k
+        self.data = data
+        self.n_veh = n_veh
+        self.front = None
+        self.rear = None
 
-    def need(self, ranks) -> None:
-        for j in set(ranks):
-            if not self.done[j]:
-                index, sx = self.lanes[j][0], self.lanes[j][1]
-                entry = self.road._lane_entry(self.road.network.get_lane(index))
-                self.front[j], self.rear[j] = _front_rear(entry, self.xq - sx, self.iq)
-                self.done[j] = True
+    def need(self, ranks=None) -> None:
+        if self.front is None:
+            self._compute()
+
+    def _compute(self) -> None:
+        network = self.road.network
+        infos = [axis_info(network.get_lane(lane[0])) for lane in self.lanes]
+        k = len(infos)
+        n_veh = self.n_veh
+        sx = np.array([i.sx for i in infos], dtype=np.float64)[:, None]
+        sy = np.array([i.sy for i in infos], dtype=np.float64)[:, None]
+        hw = np.array([i.on_lane_half_width_margin1 for i in infos], dtype=np.float64)[:, None]
+        min_s = np.array([i.on_lane_min_s for i in infos], dtype=np.float64)[:, None]
+        max_s = np.array([i.on_lane_max_s for i in infos], dtype=np.float64)[:, None]
+        S = self.data.x[None, :] - sx
+        lat = self.data.y[None, :] - sy
+        # AbstractLane.on_lane(position, s, lat, margin=1) on exact coordinates
+        on = (np.abs(lat) <= hw) & (min_s <= S) & (max_s > S)
+        ej, ep = np.nonzero(on)
+        es = S[ej, ep]
+        n_e = ej.size
+        q_s = S[:, :n_veh].ravel()
+        q_j = np.repeat(np.arange(k, dtype=np.int64), n_veh)
+        q_k = np.tile(np.arange(n_veh, dtype=np.int64), k)
+        n_q = q_s.size
+        front = np.full(n_q, -1, dtype=np.int64)
+        rear = np.full(n_q, -1, dtype=np.int64)
+        if n_e and n_q:
+            keys_j = np.concatenate([ej, q_j])
+            keys_s = np.concatenate([es, q_s])
+            kind = np.concatenate([np.ones(n_e, dtype=np.int8), np.zeros(n_q, dtype=np.int8)])
+            tie = np.concatenate([ep, np.zeros(n_q, dtype=np.int64)])
+            order = np.lexsort((tie, kind, keys_s, keys_j))  # by lane, s, query first, position
+            is_q = order >= n_e
+            ent = order[~is_q]
+            E_j = ej[ent]
+            E_s = es[ent]
+            E_p = ep[ent]
+            t = np.flatnonzero(is_q)
+            g = np.empty(n_q, dtype=np.int64)
+            g[order[is_q] - n_e] = t - np.arange(t.size)  # objects before each query
+            lane_start = np.searchsorted(E_j, np.arange(k + 1), "left")
+            bound = (E_j[1:] != E_j[:-1]) | (E_s[1:] != E_s[:-1])
+            gid = np.concatenate([[0], np.cumsum(bound)])
+            g_last = np.searchsorted(gid, gid, "right") - 1
+            g_first = np.searchsorted(gid, gid, "left")
+            start = lane_start[q_j]
+            end = lane_start[q_j + 1]
+            nan = _isnan(q_s)
+            m = g_last[np.minimum(g, n_e - 1)]
+            cand = E_p[m]
+            prev = E_p[np.maximum(m - 1, 0)]
+            nxt = E_p[g_last[np.minimum(m + 1, n_e - 1)]]
+            front = _where(cand != q_k, cand, _where(m > g, prev, _where(m + 1 < end, nxt, -1)))
+            front = _where((g < end) & ~nan, front, -1)
+            rear = _where((g > start) & ~nan, E_p[g_first[np.maximum(g - 1, 0)]], -1)
+        self.front = front.reshape(k, n_veh)
+        self.rear = rear.reshape(k, n_veh)
 
 
 def _mobil_decisions(road, candidates, data: _ItemData, nb: _Neighbours, rank: dict):
@@ -438,6 +470,30 @@ def _mobil_decisions(road, candidates, data: _ItemData, nb: _Neighbours, rank: d
     return decisions
 
 
+def _abort_lane_change(v, k, vehicles, cur_rank, tgt_rank, rank) -> None:
+    """``IDMVehicle.change_lane_policy`` of vehicle ``k`` with a lane change in progress.
+
+    The stock loop looks, in list order, for another ``ControlledVehicle`` (every vehicle here)
+    that targets the same lane without being on it, and aborts the lane change if it is ahead
+    within the desired gap. The ranks of the current and target lanes (``tgt_rank`` up to date
+    for the vehicles that already acted) select the same vehicles, in the same order; the
+    distance test is the scalar one.
+    """
+    target = v.target_lane_index
+    if v.lane_index[:2] != target[:2]:
+        return
+    t = rank[target]
+    for j in np.flatnonzero((tgt_rank == t) & (cur_rank != t)).tolist():
+        if j == k:
+            continue
+        other = vehicles[j]
+        d = v.lane_distance_to(other)
+        d_star = v.desired_gap(v, other)
+        if 0 < d < d_star:
+            v.target_lane_index = v.lane_index
+            break
+
+
 def act(road) -> bool:
     """``Road.act`` for a road of :data:`VECTOR_TYPES` vehicles; ``False`` (nothing done) if not
     applicable. Must be called with the road's neighbour index active."""
@@ -493,7 +549,10 @@ def act(road) -> bool:
     if len(candidates) >= MOBIL_BATCH_MIN:
         decisions = _mobil_decisions(road, candidates, data, nb, rank)
 
-    # Phase 1: lane decisions (and whole acts of other classes), in list order.
+    # Phase 1: lane decisions (and whole acts of other classes), in list order. ``tgt_rank``
+    # follows every vehicle's target lane as the loop goes (the abort test reads them).
+    cur_rank = np.array([rank[v.lane_index] for v in vehicles], dtype=np.int64)
+    tgt_rank = np.array([rank[v.target_lane_index] for v in vehicles], dtype=np.int64)
     rows = []
     j_cur = []
     j_tgt = []
@@ -501,6 +560,7 @@ def act(road) -> bool:
     for k, v in enumerate(vehicles):
         if type(v) is not FastIDMVehicle or not _IDM_CONSTANTS.isdisjoint(v.__dict__):
             v.act()
+            tgt_rank[k] = rank[v.target_lane_index]
             continue
         if v.crashed:
             continue
@@ -513,13 +573,16 @@ def act(road) -> bool:
             j = rank[v.target_lane_index]
             if xs[k] - lane_sx[j] > lane_thr[j]:  # else FastIDMVehicle.follow_road is a no-op
                 v.follow_road()
-            if v.enable_lane_change and (
-                v.lane_index != v.target_lane_index or v.timer > v.LANE_CHANGE_DELAY
-            ):
-                v.change_lane_policy()  # else a no-op
+            if v.enable_lane_change:
+                if v.lane_index != v.target_lane_index:
+                    _abort_lane_change(v, k, vehicles, cur_rank, tgt_rank, rank)
+                elif v.timer > v.LANE_CHANGE_DELAY:
+                    v.change_lane_policy()  # MOBIL, scalar (below MOBIL_BATCH_MIN)
+        jt_k = rank[v.target_lane_index]
+        tgt_rank[k] = jt_k
         rows.append(k)
-        j_cur.append(rank[v.lane_index])
-        j_tgt.append(rank[v.target_lane_index])
+        j_cur.append(cur_rank[k])
+        j_tgt.append(jt_k)
         delta.append(v.DELTA)
     if not rows:
         return True
