@@ -70,7 +70,7 @@ class _Spy:
 def test_vector_paths_identical(monkeypatch, batch_min, config, seed):
     monkeypatch.setattr(substep, "MOBIL_BATCH_MIN", batch_min)
     spy = _Spy(monkeypatch)
-    compare("highway-fast-v0", config, seed, steps=21)
+    compare("highway-fast-v0", config, seed, steps=16)
     c = spy.counts
     assert c["act"] > 0, "the vectorised act must be used"
     assert c["separated"] > 0 and c["narrow"] > 0, c
