@@ -230,13 +230,11 @@ def register_index_safe_type(cls: type) -> type:
 class _LaneEntry:
     """Objects on one lane during one ``Road.act``: longitudinal coordinates sorted, stable."""
 
-    __slots__ = ("arrays", "idx", "objs", "s")
+    __slots__ = ("objs", "s")
 
-    def __init__(self, s: list, objs: list, idx: list) -> None:
+    def __init__(self, s: list, objs: list) -> None:
         self.s = s
         self.objs = objs
-        self.idx = idx  # positions of ``objs`` in the road's item list (vehicles + objects)
-        self.arrays = None  # numpy views, built on demand by the vectorised substep
 
 
 def _surely_separated(vehicles, positions, speed, ii, jj, dt) -> np.ndarray:
@@ -379,9 +377,7 @@ class FastRoad(Road):
         # Stable sort on s only: ties keep list order (Python's sort uses ``<``, like the stock
         # comparisons, so -0.0 and 0.0 tie as well).
         order = sorted(range(len(s_sel)), key=s_sel.__getitem__)
-        entry = _LaneEntry(
-            [s_sel[k] for k in order], [items[idx[k]] for k in order], [idx[k] for k in order]
-        )
+        entry = _LaneEntry([s_sel[k] for k in order], [items[idx[k]] for k in order])
         self._sl_entries[id(lane)] = entry
         return entry
 
