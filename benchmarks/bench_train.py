@@ -2,6 +2,7 @@
 
     python benchmarks/bench_train.py                      # highway-fast-v0, full model
     python benchmarks/bench_train.py --frames 2000 --runs 3 env=highway
+    python benchmarks/bench_train.py --num-envs 5        # also batched collection (env.num_envs=5)
 
 Prints medians over ``--runs`` runs, each with the stock and the fast simulation backend
 (``env.fast_sim``), of: highway-env's ``gym.step`` with random actions, SafeLane's TorchRL env
@@ -9,7 +10,10 @@ Prints medians over ``--runs`` runs, each with the stock and the fast simulation
 ``updates_per_batch`` Double-DQN updates per batch). With stable-baselines3 installed
 (``pip install -e ".[peers]"``), also the peer's training: highway-env's published SB3 DQN recipe
 (``benchmarks/peer_sb3.py``) on the same env id with its default config, ``--frames`` steps of
-``model.learn``. The measurements are interleaved so that load from other processes hits them
+``model.learn``. With ``--num-envs N``, also the TorchRL env and the loop collecting from N
+simulations at once (fast simulation). The last lines give the issue's ratios: the (batched) fast
+loop over the stock single-env loop, over its own TorchRL env, and over the SB3 recipe. The
+measurements are interleaved so that load from other processes hits them
 alike; compare the ratios.
 """
 
@@ -79,6 +83,12 @@ def main() -> None:
     )
     parser.add_argument("--frames", type=int, default=1500, help="frames per measurement")
     parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument(
+        "--num-envs",
+        type=int,
+        default=1,
+        help="also measure the TorchRL env and the loop with env.num_envs=N (fast simulation)",
+    )
     parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. env=highway")
     args = parser.parse_args()
     overrides = [
@@ -101,9 +111,17 @@ def main() -> None:
     if importlib.util.find_spec("stable_baselines3") is not None:
         measures["SB3 recipe training (peer)"] = sb3_frames_per_second
     results = {(m, b): [] for m in measures for b in backends}
+    batched = f"num_envs={args.num_envs}"
+    if args.num_envs > 1:  # the batched collection, fast simulation only
+        for measure in ("SafeLane TorchRL env", "training loop"):
+            results[(f"{measure}, {batched}", "fast")] = []
+            measures[f"{measure}, {batched}"] = measures[measure]
     for run in range(args.runs):
         for (measure, backend), values in results.items():
-            values.append(measures[measure](with_backend(cfg, backends[backend]), args.frames, run))
+            config = with_backend(cfg, backends[backend])
+            if measure.endswith(batched) and args.num_envs > 1:
+                config = with_num_envs(config, args.num_envs)
+            values.append(measures[measure](config, args.frames, run))
     raw = statistics.median(results[("gym env.step", "stock")])
     print(
         f"\n{cfg.env.id}, {args.frames} frames x {args.runs} runs, "
@@ -116,11 +134,33 @@ def main() -> None:
         runs = ", ".join(f"{v:.1f}" for v in values)
         print(f"| {measure} | {backend} | {median:.1f} | {runs} | {median / raw:.2f} |")
     for measure in measures:
-        fast = statistics.median(results[(measure, "fast")])
-        stock = statistics.median(results[(measure, "stock")])
-        print(f"{measure}: fast/stock = {fast / stock:.2f}x")
-    if len(measures) == 3:
-        print("SB3 recipe training (peer): not measured, pip install -e '.[peers]'")
+        if (measure, "stock") in results:
+            fast = statistics.median(results[(measure, "fast")])
+            stock = statistics.median(results[(measure, "stock")])
+            print(f"{measure}: fast/stock = {fast / stock:.2f}x")
+    loop = "training loop" if args.num_envs == 1 else f"training loop, {batched}"
+    env = "SafeLane TorchRL env" if args.num_envs == 1 else f"SafeLane TorchRL env, {batched}"
+    best = statistics.median(results[(loop, "fast")])
+    print(
+        f"{loop} (fast) / training loop (stock, one env) = "
+        f"{best / statistics.median(results[('training loop', 'stock')]):.2f}x; "
+        f"/ its TorchRL env (random actions) = {best / statistics.median(results[(env, 'fast')]):.2f}x"
+    )
+    peer = "SB3 recipe training (peer)"
+    if peer in measures:
+        print(
+            f"{loop} (fast) / {peer} (fast) = "
+            f"{best / statistics.median(results[(peer, 'fast')]):.2f}x"
+        )
+    else:
+        print(f"{peer}: not measured, pip install -e '.[peers]'")
+
+
+def with_num_envs(cfg: DictConfig, num_envs: int) -> DictConfig:
+    cfg = cfg.copy()
+    with open_dict(cfg):
+        cfg.env.num_envs = num_envs
+    return cfg
 
 
 def with_backend(cfg: DictConfig, fast_sim: bool) -> DictConfig:
