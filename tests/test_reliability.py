@@ -273,25 +273,12 @@ def test_refused_resume_leaves_the_run_directory_untouched(uninterrupted):
         assert (uninterrupted / ".hydra" / "config.yaml").read_text() == saved
 
 
-def test_resume_with_a_shield_matches_the_uninterrupted_run(tmp_path):
-    """shield=ttc in dense traffic: the action mask (in the replay buffer, the collector's step and
-    the env's action spec, which ActionMask updates) survives two SIGKILLs."""
-    shielded = ["shield=ttc", "env.vehicles_count=30", "env.vehicles_density=2.0"]
-    out = train(tmp_path / "reference", *shielded)
-    assert out.returncode == 0, out.stderr
-    run_dir = tmp_path / "killed"
-    kill_after_checkpoint(run_dir, 40, *shielded)  # during the random warm-up
-    kill_after_checkpoint(run_dir, 120, *shielded)
-    out = train(run_dir, *shielded)
-    assert out.returncode == 0 and "resuming" in out.stdout, out.stderr
-    assert logs(run_dir) == logs(tmp_path / "reference")
-    assert_same_weights(final_weights(run_dir), final_weights(tmp_path / "reference"))
-
-
-def test_batched_collection_resumes_exactly_after_sigkills(tmp_path):
-    """env.num_envs=2 (a SerialEnv, the shield's mask batched): two simulations step side by side,
-    and a run killed twice ends exactly as the uninterrupted one."""
-    batched = ["env.num_envs=2", "shield=ttc"]
+def test_batched_shielded_run_resumes_exactly_after_sigkills(tmp_path):
+    """env.num_envs=2 (a SerialEnv) with shield=ttc in dense traffic: two simulations step side by
+    side, and the action mask (in the replay buffer, the collector's step and the env's action spec,
+    which ActionMask updates) and both simulators survive two SIGKILLs: the run ends exactly as the
+    uninterrupted one. (One test for both: each costs four training runs.)"""
+    batched = ["env.num_envs=2", "shield=ttc", "env.vehicles_count=30", "env.vehicles_density=2.0"]
     out = train(tmp_path / "reference", *batched)
     assert out.returncode == 0, out.stderr
     run_dir = tmp_path / "killed"
