@@ -3,9 +3,13 @@
 # python evaluate.py sweep_dir=multirun/<time> eval=smoke  # a tiny grid (tests)
 # python evaluate.py sweep_dir=multirun/<time> video=2     # and 2 MP4s per agent (headline scenario)
 # python evaluate.py 'peers=[outputs/peers/sb3_dqn/seed0/model.zip]'  # the SB3 peer (benchmarks/peer_sb3.py)
+# python evaluate.py sweep_dir=multirun/<time> shield@rule_shield=ttc  # and shielded rule baselines
 defaults:
   - eval: default
   - metrics: default      # the same safety-count thresholds for every agent (conf/metrics/)
+  - shield@rule_shield: none  # shield@rule_shield=ttc: the rule baselines that act through the
+                          # env's actions (keep_lane, mobil) also run under this action shield,
+                          # as rule_<policy>+shield rows (thresholds: rule_shield.min_front_ttc=...)
   - _self_
 
 checkpoint: null          # one checkpoint_<frames>.pt ...

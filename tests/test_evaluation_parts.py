@@ -262,7 +262,9 @@ def test_rule_baselines_are_built_per_distinct_training_env(compose_config):
         return Agent(group="smoke", training_seed=seed, config=cfg)
 
     lateral, meta = trained("env.actions=lateral"), trained("env.actions=meta")
-    same_env = trained("env.fast_sim=false", "env.features.ttc_horizon=5.0", seed=1)
+    same_env = trained(
+        "env.fast_sim=false", "env.features.ttc_horizon=5.0", "env.num_envs=2", seed=1
+    )
     rules = rule_agents(["keep_lane", "idm_mobil"], [lateral, meta, same_env])
     assert [r.group for r in rules] == [
         "rule_keep_lane [env.actions=lateral]",
@@ -276,6 +278,62 @@ def test_rule_baselines_are_built_per_distinct_training_env(compose_config):
         env.close()
     # one training env (fast_sim and features do not matter to a rule): plain names
     assert [r.group for r in rule_agents(["keep_lane"], [lateral, same_env])] == ["rule_keep_lane"]
+
+
+def test_rule_baselines_under_a_shield_never_take_a_masked_action(compose_config):
+    """``shield@rule_shield=ttc``: the rules that act through the env's actions get a second,
+    shielded row; the unshielded rows never inherit a trained agent's shield; a shielded rule
+    replaces a masked action by keep lane, live."""
+    import doctest
+
+    import safelane.evaluation.policies as policies
+    from safelane.env import action_mask_key
+    from safelane.evaluation.config import EvaluationError, validate_config
+    from safelane.evaluation.policies import LANE_LEFT, ShieldedRulePolicy, one_hot_action
+    from safelane.evaluation.runner import Agent, build_policy, make_cell_env, rule_agents
+
+    ttc = OmegaConf.to_container(compose_config("shield=ttc"), resolve=True)
+    shielded_agent = Agent(group="full_shield", training_seed=0, config=ttc)
+    rules = rule_agents(["keep_lane", "idm_mobil", "mobil"], [shielded_agent], shield=ttc["shield"])
+    assert [r.group for r in rules] == [
+        *("rule_keep_lane", "rule_idm_mobil", "rule_mobil"),
+        *("rule_keep_lane+shield", "rule_mobil+shield"),  # idm_mobil drives itself
+    ]
+    assert [r.config["shield"] is None for r in rules] == [True] * 3 + [False] * 2
+    assert rules[-1].config["shield"] == ttc["shield"]
+    assert len(rule_agents(["mobil"], [shielded_agent], shield={})) == 1  # shield=none
+
+    # live: "always change to the left" reaches the leftmost lane, where the shield masks it
+    env_cfg = {**ttc["env"], "id": "highway-fast-v0", "vehicles_count": 20, "duration": 15}
+    env = quiet_env(env_cfg, ttc["reward"], ttc["metrics"], shield_cfg=ttc["shield"])
+    mask_key = action_mask_key(env)
+    assert isinstance(build_policy(rules[-1], env), ShieldedRulePolicy)
+    plain = make_cell_env(rules[2], env_cfg, ttc["metrics"], None)  # rule_mobil: no shield
+    assert action_mask_key(plain) is None and not isinstance(
+        build_policy(rules[2], plain), ShieldedRulePolicy
+    )
+    plain.close()
+    left = one_hot_action(env, LANE_LEFT)
+
+    def always_left(tensordict):
+        return tensordict.set("action", left.clone())
+
+    env.set_seed(3)
+    steps = env.rollout(15, ShieldedRulePolicy(always_left, mask_key), break_when_any_done=True)
+    taken = steps["action"].bool()
+    assert steps[mask_key][taken].all()  # never a masked action
+    went_left = taken[:, LANE_LEFT]
+    assert went_left.any() and not went_left.all()  # the shield replaced some, not every, left
+    assert (~steps[mask_key][:, LANE_LEFT] == ~went_left).all()  # exactly where it was masked
+    env.close()
+    result = doctest.testmod(policies, raise_on_error=False, verbose=False)
+    assert result.attempted >= 1 and result.failed == 0
+
+    cfg = compose_config("sweep_dir=x", "shield@rule_shield=ttc", config_name="evaluate")
+    cfg = OmegaConf.to_container(cfg, resolve=False)
+    validate_config(cfg)
+    with pytest.raises(EvaluationError, match="no rule baseline to shield"):
+        validate_config({**cfg, "eval": {**cfg["eval"], "rule_policies": ["idm_mobil"]}})
 
 
 def test_an_agent_whose_shield_reads_other_feature_settings_is_refused(compose_config):

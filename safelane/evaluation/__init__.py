@@ -39,7 +39,8 @@ def evaluate(cfg, output_dir) -> str:
     agents += load_peers(cfg.get("peers") or [])
     if cfg.get("include_rule_based"):
         policies = cfg["eval"].get("rule_policies") or []
-        agents += rule_agents(policies, agents, cfg["eval"].get("env_overrides"))
+        overrides, shield = cfg["eval"].get("env_overrides"), cfg.get("rule_shield")
+        agents += rule_agents(policies, agents, overrides, shield)
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     videos = Path(tempfile.mkdtemp(prefix=".videos-", dir=output_dir))  # moved in with the reports

@@ -152,6 +152,7 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
             raise EvaluationError(
                 f"eval.rule_policies: unknown policy {policy!r} (one of {list(RULE_POLICY_CLASSES)})"
             )
+    validate_rule_shield(cfg)
     report = grid["report"]
     if not 0 < float(report["confidence"]) < 1:
         raise EvaluationError(f"eval.report.confidence={report['confidence']} must be in (0, 1)")
@@ -189,6 +190,21 @@ def validate_video(cfg: Mapping[str, Any]) -> None:
         raise EvaluationError(
             f"video={video} needs moviepy (gymnasium's RecordVideo writes MP4 with it): "
             "pip install -e '.[video]'"
+        )
+
+
+def validate_rule_shield(cfg: Mapping[str, Any]) -> None:
+    """``shield@rule_shield=<name>`` needs a rule baseline that acts through the env's actions."""
+    shield = cfg.get("rule_shield") or {}
+    if not shield.get("_target_"):
+        return
+    policies = list(cfg["eval"].get("rule_policies") or []) if cfg.get("include_rule_based") else []
+    maskable = [p for p in policies if not getattr(RULE_POLICY_CLASSES[p], "drives_itself", False)]
+    if not maskable:
+        raise EvaluationError(
+            f"shield@rule_shield: no rule baseline to shield (include_rule_based="
+            f"{cfg.get('include_rule_based')}, eval.rule_policies={policies}; idm_mobil drives "
+            "itself): add keep_lane or mobil, or drop the rule shield"
         )
 
 

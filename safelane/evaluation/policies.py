@@ -4,7 +4,8 @@
 lateral actions' indices, which are the same in highway-env's ``lateral`` (3) and ``meta`` (5)
 action sets: 0 = change to the left lane, 1 = keep lane, 2 = change to the right lane.
 ``idm_mobil`` is the reference driver that can brake: the ego is driven by highway-env's own
-IDM + MOBIL model, as its traffic is.
+IDM + MOBIL model, as its traffic is. :class:`ShieldedRulePolicy` puts an action shield's mask
+over a rule that acts through the env's actions (``shield@rule_shield=ttc`` in ``evaluate.py``).
 """
 
 from __future__ import annotations
@@ -86,6 +87,8 @@ def idm_vehicle_class(highway) -> type:
 
 
 class IdmMobilPolicy:
+    drives_itself = True  # the env ignores its actions: no shield can mask them
+
     """The reference driver (``rule_idm_mobil``): the ego driven exactly as highway-env drives its
     other vehicles, by IDM (speed: accelerates, brakes) and MOBIL (lane changes).
 
@@ -126,6 +129,38 @@ class IdmMobilPolicy:
     def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
         self.take_over()
         tensordict.set("action", self.action.clone())
+        return tensordict
+
+
+class ShieldedRulePolicy:
+    """A rule-based policy under an action shield: the rule's action where the env's mask
+    (``mask_key``, written by the shield) allows it, else keep lane, which a shield never masks.
+
+    Example:
+        >>> from hydra import compose, initialize_config_dir
+        >>> from omegaconf import OmegaConf
+        >>> from safelane.cli import CONF_DIR
+        >>> from safelane.env import action_mask_key, make_env
+        >>> with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        ...     cfg = compose("config", overrides=["shield=ttc"])
+        >>> cfg = OmegaConf.to_container(cfg, resolve=True)
+        >>> env = make_env(cfg["env"], cfg["reward"], cfg["metrics"], shield_cfg=cfg["shield"])
+        >>> policy = ShieldedRulePolicy(MobilPolicy(env), action_mask_key(env))
+        >>> steps = env.rollout(5, policy)
+        >>> bool(steps[action_mask_key(env)][steps["action"].bool()].all())
+        True
+    """
+
+    def __init__(self, rule, mask_key: str):
+        self.rule, self.mask_key = rule, mask_key
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict = self.rule(tensordict)
+        action, mask = tensordict.get("action"), tensordict.get(self.mask_key)
+        if not bool(mask[action.bool()].all()):
+            keep = torch.zeros_like(action)
+            keep[..., KEEP_LANE] = 1
+            tensordict.set("action", keep)
         return tensordict
 
 

@@ -29,15 +29,16 @@ from safelane.evaluation.config import (
     evaluation_seeds,
 )
 from safelane.evaluation.groups import agent_settings, distinct_names, settings_key
-from safelane.evaluation.policies import RULE_POLICY_CLASSES
+from safelane.evaluation.policies import RULE_POLICY_CLASSES, ShieldedRulePolicy
 from safelane.evaluation.video import make_video_env, video_name
 from safelane.policy import build_actor
 from safelane.rollout import greedy_episode
 
 #: Env keys that do not make two training envs different for a rule-based baseline: the
-#: simulation is bit-identical either way, and the safety features only feed the (agent's) reward
-#: and the metrics, whose settings the evaluation fixes (``eval.features``).
-RULE_ENV_IGNORED = ("env.fast_sim", "env.features")
+#: simulation is bit-identical either way, the safety features only feed the (agent's) reward
+#: and the metrics, whose settings the evaluation fixes (``eval.features``), and the evaluation
+#: always builds one env, whatever ``env.num_envs`` the training collected from.
+RULE_ENV_IGNORED = ("env.fast_sim", "env.features", "env.num_envs")
 
 
 @dataclass
@@ -174,10 +175,17 @@ def load_peers(paths: Sequence[str]) -> list[Agent]:
 
 
 def rule_agents(
-    policies: Sequence[str], trained: Sequence[Agent], overrides: Mapping | None = None
+    policies: Sequence[str],
+    trained: Sequence[Agent],
+    overrides: Mapping | None = None,
+    shield: Mapping | None = None,
 ) -> list[Agent]:
     """Rule-based baselines, one per policy and distinct training env among ``trained`` (after
-    ``eval.env_overrides``); with several envs, each is named by the env keys that differ."""
+    ``eval.env_overrides``); with several envs, each is named by the env keys that differ.
+
+    With an action ``shield`` (a ``conf/shield/`` config with a ``_target_``), every policy that
+    acts through the env's actions is also evaluated under it, as ``rule_<policy>+shield``
+    (``idm_mobil`` drives itself: no shield can mask it)."""
     envs: dict[str, tuple[dict, Agent]] = {}
     for agent in trained:
         env = copy.deepcopy({**agent.config["env"], **dict(overrides or {})})
@@ -188,9 +196,19 @@ def rule_agents(
         name.removeprefix("rule")
         for name in distinct_names(["rule"] * len(entries), [s for s, _ in entries])
     ]
+    shields = [("", None)]
+    if shield and shield.get("_target_"):
+        shields.append(("+shield", dict(shield)))
     return [
-        Agent(group=f"rule_{policy}{suffix}", training_seed=None, config=ref.config, rule=policy)
+        Agent(
+            group=f"rule_{policy}{tag}{suffix}",
+            training_seed=None,
+            config={**ref.config, "shield": copy.deepcopy(shield_cfg)},  # not the agent's own
+            rule=policy,
+        )
+        for tag, shield_cfg in shields
         for policy in policies
+        if shield_cfg is None or not getattr(RULE_POLICY_CLASSES[policy], "drives_itself", False)
         for (_, ref), suffix in zip(entries, suffixes, strict=True)
     ]
 
@@ -259,7 +277,9 @@ def check_features(agent: Agent, features: Mapping[str, Any]) -> None:
 def build_policy(agent: Agent, env):
     """The agent's greedy policy on ``env``; checks the checkpoint fits the env."""
     if agent.rule is not None:
-        return RULE_POLICY_CLASSES[agent.rule](env)
+        rule = RULE_POLICY_CLASSES[agent.rule](env)
+        mask_key = action_mask_key(env)
+        return rule if mask_key is None else ShieldedRulePolicy(rule, mask_key)
     if agent.peer is not None:
         from safelane.evaluation.peers import PeerPolicy
 
