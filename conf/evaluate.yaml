@@ -19,6 +19,8 @@ peers: []                 # and/or peers trained outside SafeLane: model.zip fil
                           # pip install -e ".[peers]")
 output_dir: ${hydra:runtime.output_dir}  # episodes.csv, report.md and the plots go here
 include_rule_based: true  # also evaluate the rule-based baselines of eval.rule_policies
+workers: 1                # evaluate this many agents at a time, one process and core each (the
+                          # episodes are the same; with 2 cores, 2 halves the wall time)
 video: 0                  # record the first N headline-scenario episodes of each agent as MP4
                           # (videos/ in the output; needs pip install -e ".[video]")
 

@@ -349,3 +349,24 @@ def test_an_agent_whose_shield_reads_other_feature_settings_is_refused(compose_c
     check_features(shielded, {"ttc_horizon": cfg["env"]["features"]["ttc_horizon"]})
     with pytest.raises(EvaluationError, match=r"action shield.*\['ttc_horizon'\]"):
         check_features(shielded, {"ttc_horizon": 5.0})
+
+
+def test_workers_evaluate_agents_in_parallel_with_the_same_rows(compose_config):
+    """``workers=2``: agents in two processes, the same episodes in the same order."""
+    from safelane.evaluation.config import EvaluationError, validate_config
+    from safelane.evaluation.runner import Agent, evaluate_agents, rule_agents
+
+    cfg = compose_config("sweep_dir=x", "eval=smoke", config_name="evaluate")
+    cfg = OmegaConf.to_container(cfg, resolve=False)
+    cfg.pop("output_dir")
+    trained = Agent(
+        "smoke", 0, OmegaConf.to_container(compose_config("experiment=smoke"), resolve=True)
+    )
+    agents = rule_agents(["keep_lane", "mobil", "idm_mobil"], [trained])
+    rows = evaluate_agents(cfg, agents, log=lambda _: None)
+    parallel = evaluate_agents({**cfg, "workers": 2}, agents, log=lambda _: None)
+    assert len(rows) == 3 * 6 and pd.DataFrame(parallel).equals(pd.DataFrame(rows))
+    assert len({row["group"] for row in rows}) == 3
+    for bad in (0, 1.5, "two"):
+        with pytest.raises(EvaluationError, match=r"^workers=.* must be a positive integer"):
+            validate_config({**cfg, "workers": bad})

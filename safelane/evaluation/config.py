@@ -131,6 +131,7 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         raise EvaluationError(
             f"give checkpoint or sweep_dir, not both (checkpoint={checkpoint}, sweep_dir={sweep_dir})"
         )
+    _positive_int("workers", cfg.get("workers", 1))
     grid = cfg["eval"]
     _positive_int("eval.episodes_per_cell", grid.get("episodes_per_cell"))
     densities = list(grid.get("densities") or [])

@@ -328,60 +328,93 @@ def evaluate_agents(
     With ``video_dir`` and ``cfg["video"] = N > 0``, the first N episodes of each agent in the
     headline scenario are recorded into ``video_dir/<agent>/``; their rows name the file
     (``video``, relative to the report folder, which holds ``videos/``).
+
+    ``cfg["workers"] = W > 1`` evaluates W agents at a time, each in its own process (joblib's
+    loky workers, one torch thread each). An episode is a pure function of the agent and its seed,
+    so the rows are the same, in the same order, as with one worker.
     """
-    grid, metrics_cfg = cfg["eval"], cfg["metrics"]
+    grid = cfg["eval"]
     check_disjoint_seeds(
         evaluation_seeds(grid), [(a.name, a.config) for a in agents if a.rule is None]
     )
+    features = dict(grid.get("features") or {})
+    for agent in agents:
+        check_features(agent, features)  # every refusal before the first episode
+    workers = min(int(cfg.get("workers") or 1), len(agents))
+    if workers <= 1:
+        per_agent = []
+        for agent in agents:
+            per_agent.append(evaluate_agent(cfg, agent, video_dir))
+            log(f"evaluated {agent.name}: {len(per_agent[-1])} episodes")
+    else:
+        from joblib import Parallel, delayed
+
+        run = Parallel(n_jobs=workers, backend="loky", return_as="generator")
+        per_agent = []
+        for agent, rows in zip(
+            agents,
+            run(delayed(_evaluate_in_worker)(cfg, a, video_dir) for a in agents),
+            strict=True,
+        ):
+            per_agent.append(rows)
+            log(f"evaluated {agent.name}: {len(rows)} episodes")
+    return [row for rows in per_agent for row in rows]
+
+
+def _evaluate_in_worker(cfg: Mapping[str, Any], agent: Agent, video_dir: Path | None) -> list:
+    torch.set_num_threads(1)  # as evaluate.py: batch-1 inference, one core per worker
+    return evaluate_agent(cfg, agent, video_dir)
+
+
+def evaluate_agent(cfg: Mapping[str, Any], agent: Agent, video_dir: Path | None) -> list[dict]:
+    """One agent's episodes over every scenario and grid cell (:func:`evaluate_agents`)."""
+    grid, metrics_cfg = cfg["eval"], cfg["metrics"]
     table = [m for m in episode.episode_metrics(metrics_cfg) if m.label is not None]
     features = dict(grid.get("features") or {})
     overrides = grid.get("env_overrides") or {}
     videos = int(cfg.get("video") or 0) if video_dir is not None else 0
     rows = []
-    for agent in agents:
-        check_features(agent, features)
-        cells = scenario_cells(grid) + grid_cells(grid, agent.config["env"])
-        for cell in cells:
-            env_cfg = cell_env_config(agent.config["env"], cell, overrides, features)
-            seeds = evaluation_seeds(
-                grid, episodes_in(grid, None if cell.scenario == GRID else cell.scenario)
-            )
-            recorded = videos if cell.scenario == grid.get("headline") else 0
-            folder = None if not recorded else Path(video_dir) / agent.slug
-            video = None if not recorded else (folder, recorded, cell.scenario)
-            env = make_cell_env(agent, env_cfg, metrics_cfg, video)
-            cell_rows = []
-            try:
-                policy = build_policy(agent, env)
-                for seed in seeds:
-                    metrics = run_episode(
-                        env, policy, seed, int(grid["max_steps"]), table, step_duration(env_cfg)
-                    )
-                    if agent.rule is not None or agent.peer is not None:
-                        metrics[episode.SHAPED_RETURN] = math.nan  # no SafeLane reward of its own
-                    cell_rows.append(
-                        {
-                            "group": agent.group,
-                            "training_seed": agent.training_seed,
-                            "checkpoint": "" if agent.checkpoint is None else str(agent.checkpoint),
-                            "scenario": cell.scenario,
-                            "env_id": env_cfg["id"],
-                            "density": cell.density,
-                            "vehicles": cell.vehicles,
-                            "lanes": cell.lanes,
-                            "eval_seed": seed,
-                            **metrics,
-                        }
-                    )
-            finally:
-                env.close()  # RecordVideo writes the last video on close
-            for i, row in enumerate(cell_rows):
-                row["video"] = ""
-                if i < recorded:
-                    path = folder / video_name(cell.scenario, i)
-                    if not path.is_file():
-                        raise EvaluationError(f"video {path} of {agent.name} was not written")
-                    row["video"] = f"videos/{agent.slug}/{path.name}"
-            rows.extend(cell_rows)
-        log(f"evaluated {agent.name}: {len(cells)} cells and scenarios")
+    cells = scenario_cells(grid) + grid_cells(grid, agent.config["env"])
+    for cell in cells:
+        env_cfg = cell_env_config(agent.config["env"], cell, overrides, features)
+        seeds = evaluation_seeds(
+            grid, episodes_in(grid, None if cell.scenario == GRID else cell.scenario)
+        )
+        recorded = videos if cell.scenario == grid.get("headline") else 0
+        folder = None if not recorded else Path(video_dir) / agent.slug
+        video = None if not recorded else (folder, recorded, cell.scenario)
+        env = make_cell_env(agent, env_cfg, metrics_cfg, video)
+        cell_rows = []
+        try:
+            policy = build_policy(agent, env)
+            for seed in seeds:
+                metrics = run_episode(
+                    env, policy, seed, int(grid["max_steps"]), table, step_duration(env_cfg)
+                )
+                if agent.rule is not None or agent.peer is not None:
+                    metrics[episode.SHAPED_RETURN] = math.nan  # no SafeLane reward of its own
+                cell_rows.append(
+                    {
+                        "group": agent.group,
+                        "training_seed": agent.training_seed,
+                        "checkpoint": "" if agent.checkpoint is None else str(agent.checkpoint),
+                        "scenario": cell.scenario,
+                        "env_id": env_cfg["id"],
+                        "density": cell.density,
+                        "vehicles": cell.vehicles,
+                        "lanes": cell.lanes,
+                        "eval_seed": seed,
+                        **metrics,
+                    }
+                )
+        finally:
+            env.close()  # RecordVideo writes the last video on close
+        for i, row in enumerate(cell_rows):
+            row["video"] = ""
+            if i < recorded:
+                path = folder / video_name(cell.scenario, i)
+                if not path.is_file():
+                    raise EvaluationError(f"video {path} of {agent.name} was not written")
+                row["video"] = f"videos/{agent.slug}/{path.name}"
+        rows.extend(cell_rows)
     return rows
