@@ -3,8 +3,10 @@
 Prints the headline scenario's table (stock highway-v0 by default) first, then the grid's agents x
 metrics table; ``video=N`` also records N headline episodes of each agent as MP4.
 
-Bad input (missing or corrupt checkpoint, a size mismatch, an empty grid or sweep...) prints one
-line ``error: <message>`` on stderr and exits with code 2.
+Bad input (missing or corrupt checkpoint, a size mismatch, an empty grid or sweep, a peer's
+model.zip holding pickled objects without ``peers_trusted=true``, an output directory holding a
+training run or another report...) prints one line ``error: <message>`` on stderr and exits with
+code 2.
 """
 
 import sys
@@ -24,6 +26,23 @@ def validate_composed(cfg: DictConfig) -> None:
     config = OmegaConf.to_container(cfg, resolve=False)
     config.pop("output_dir", None)
     validate_config(OmegaConf.to_container(OmegaConf.create(config), resolve=True))
+
+
+def check_output_dirs(jobs) -> None:
+    """Before Hydra writes ``.hydra/`` into it: no job's run directory (``hydra.run.dir``) nor
+    explicit ``output_dir`` may hold a training run or another evaluation's report
+    (:func:`safelane.evaluation.config.check_output_dir`)."""
+    from safelane.evaluation.config import check_output_dir
+
+    for cfg, run_dir in jobs:
+        if run_dir is not None:
+            check_output_dir(run_dir, key="hydra.run.dir")
+        try:  # the default, ${hydra:runtime.output_dir}, is the run dir: unresolvable here
+            output_dir = OmegaConf.select(cfg, "output_dir", throw_on_resolution_failure=False)
+        except Exception:
+            output_dir = None
+        if output_dir is not None and (run_dir is None or Path(output_dir) != run_dir):
+            check_output_dir(output_dir)
 
 
 @hydra.main(config_path="conf", config_name="evaluate", version_base="1.3")
@@ -65,11 +84,17 @@ def feature_settings() -> list[str]:
     return feature_settings()
 
 
-if __name__ == "__main__":
+def check_command_line(argv: list[str]) -> None:
+    """Every check before Hydra starts (and writes into a run dir): one line and exit 2 on error."""
     preflight(
-        sys.argv[1:],
+        argv,
         "evaluate",
         validate_composed,
+        check_jobs=check_output_dirs,
         open_groups={"eval.env_overrides": env_settings, "eval.features": feature_settings},
     )
+
+
+if __name__ == "__main__":
+    check_command_line(sys.argv[1:])
     main()

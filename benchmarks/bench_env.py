@@ -24,6 +24,7 @@ import time
 import highway_env
 import numpy as np
 
+from safelane.cli import positive_int
 from safelane.sim import fast_sim_exact, make_highway
 
 LATERAL = {"type": "DiscreteMetaAction", "longitudinal": False}
@@ -57,10 +58,12 @@ def steps_per_second(env_id: str, config: dict, fast: bool, steps: int, seed: in
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=3, help="runs per scenario and backend")
+    parser.add_argument(
+        "--runs", type=positive_int, default=3, help="runs per scenario and backend"
+    )
     parser.add_argument(
         "--steps",
-        type=int,
+        type=positive_int,
         default=30,
         help="env steps per run for highway-v0 (scaled per scenario)",
     )

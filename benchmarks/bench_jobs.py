@@ -27,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from safelane.cli import positive_int
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -86,7 +88,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
-    parser.add_argument("--frames", type=int, default=2000, help="training frames per job")
+    parser.add_argument("--frames", type=positive_int, default=2000, help="training frames per job")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides for every job")
     args = parser.parse_args()
     common = [

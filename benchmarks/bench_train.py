@@ -33,9 +33,11 @@ import numpy as np  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from omegaconf import DictConfig, open_dict  # noqa: E402
 
+from safelane.cli import fail, positive_int  # noqa: E402
 from safelane.env import highway_config, make_env  # noqa: E402
 from safelane.sim import make_highway  # noqa: E402
 from safelane.trainer import train  # noqa: E402
+from safelane.validation import ConfigError, validate_train_config  # noqa: E402
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 
@@ -81,11 +83,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
-    parser.add_argument("--frames", type=int, default=1500, help="frames per measurement")
-    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--frames", type=positive_int, default=1500, help="frames per measurement")
+    parser.add_argument("--runs", type=positive_int, default=3)
     parser.add_argument(
         "--num-envs",
-        type=int,
+        type=positive_int,
         default=1,
         help="also measure the TorchRL env and the loop with env.num_envs=N (fast simulation)",
     )
@@ -102,6 +104,10 @@ def main() -> None:
     ]
     with initialize_config_dir(CONF, version_base="1.3"):
         cfg = compose("config", overrides=overrides)
+    try:  # as train.py would: train() itself assumes a checked config
+        validate_train_config(cfg)
+    except ConfigError as error:
+        fail(str(error))
     backends = {"stock": False, "fast": True}
     measures = {
         "gym env.step": gym_steps_per_second,

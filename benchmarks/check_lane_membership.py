@@ -31,6 +31,7 @@ import torch
 from highway_env.road.road import Road
 from torchrl.envs import GymWrapper
 
+from safelane.cli import positive_int
 from safelane.env import ACTION_SETS
 from safelane.evaluation.policies import MobilPolicy
 from safelane.sim import make_highway
@@ -136,13 +137,18 @@ def check(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=2000, help="steps in all (split over lanes)")
+    parser.add_argument(
+        "--steps", type=positive_int, default=2000, help="steps in all (split over lanes)"
+    )
     parser.add_argument("--lanes", default="3,4", help="lane counts, comma-separated")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--random", type=float, default=0.5, help="probability of a random action")
     parser.add_argument("--ttc", type=float, default=2.0, help="TTC threshold (s)")
     parser.add_argument(
-        "--policy-frequency", type=int, default=1, help="decisions per second (highway-fast-v0: 1)"
+        "--policy-frequency",
+        type=positive_int,
+        default=1,
+        help="decisions per second (highway-fast-v0: 1)",
     )
     parser.add_argument("--examples", type=int, default=0, help="print this many missed steps")
     args = parser.parse_args(argv)

@@ -142,11 +142,13 @@ def train_peer(
 
 
 def main() -> None:
+    from safelane.cli import positive_int
+
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--seed", type=int, default=0, help="seeds the model and the env")
-    parser.add_argument("--steps", type=int, default=STEPS, help="model.learn(steps)")
+    parser.add_argument("--steps", type=positive_int, default=STEPS, help="model.learn(steps)")
     parser.add_argument("--out", default=None, help="default: outputs/peers/sb3_dqn/seed<seed>")
     parser.add_argument(
         "--fast-sim",

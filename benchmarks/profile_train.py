@@ -47,7 +47,9 @@ from torchrl.objectives.utils import TargetNetUpdater  # noqa: E402
 import safelane.trainer as trainer  # noqa: E402
 from safelane import metrics as episode_metrics  # noqa: E402
 from safelane.checkpoint import CheckpointManager  # noqa: E402
+from safelane.cli import fail, positive_int  # noqa: E402
 from safelane.logs import EpisodeLog, RunLogs  # noqa: E402
+from safelane.validation import ConfigError, validate_train_config  # noqa: E402
 
 MISSING = object()
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
@@ -279,9 +281,13 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
     parser.add_argument("--envs", default="highway_fast,highway", help="conf/env entries")
-    parser.add_argument("--frames", type=int, default=3000, help="frames of the profiled run")
-    parser.add_argument("--updates", type=int, default=300, help="updates per timing (part 2)")
-    parser.add_argument("--runs", type=int, default=5, help="timings per loop (part 2)")
+    parser.add_argument(
+        "--frames", type=positive_int, default=3000, help="frames of the profiled run"
+    )
+    parser.add_argument(
+        "--updates", type=positive_int, default=300, help="updates per timing (part 2)"
+    )
+    parser.add_argument("--runs", type=positive_int, default=5, help="timings per loop (part 2)")
     parser.add_argument("--only", choices=("run", "update"), help="only part 1 or part 2")
     parser.add_argument(
         "--compile", action="store_true", help="part 2 also with torch.compile(DQNLoss)"
@@ -298,6 +304,11 @@ def main() -> None:
     with initialize_config_dir(CONF, version_base="1.3"):
         configs = {env: compose("config", overrides=[f"env={env}", *base]) for env in envs}
         stored_all = compose("config", overrides=[f"env={envs[0]}", *base, "replay.store=all"])
+    try:  # as train.py would: train() itself assumes a checked config
+        for cfg in [*configs.values(), stored_all]:
+            validate_train_config(cfg)
+    except ConfigError as error:
+        fail(str(error))
     first = configs[envs[0]]
     if int(first.threads) > 0:
         torch.set_num_threads(int(first.threads))

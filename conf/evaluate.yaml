@@ -17,6 +17,10 @@ sweep_dir: null           # ... or a training sweep: the latest checkpoint of ev
 peers: []                 # and/or peers trained outside SafeLane: model.zip files written by
                           # benchmarks/peer_sb3.py (highway-env's SB3 DQN recipe; needs
                           # pip install -e ".[peers]")
+peers_trusted: false      # false: a peer's model.zip is loaded without unpickling anything (its
+                          # pickled entries are rebuilt from peer.json; any other is refused);
+                          # true: SB3's own DQN.load, which runs the file's pickled code (only
+                          # for files you trust)
 output_dir: ${hydra:runtime.output_dir}  # episodes.csv, report.md and the plots go here
 include_rule_based: true  # also evaluate the rule-based baselines of eval.rule_policies
 workers: 1                # evaluate this many agents at a time, one process and core each (the
@@ -26,6 +30,6 @@ video: 0                  # record the first N headline-scenario episodes of eac
 
 hydra:
   run:
-    dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S.%f}  # microseconds: two evaluations never share one
   job:
     chdir: false

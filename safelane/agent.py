@@ -1,7 +1,7 @@
 """The Double-DQN agent, built from TorchRL's components by small ``make_*`` functions.
 
-The Q-network is the one module that varies (``conf/agent/network/``: its ``_target_`` class is
-built by Hydra); the actor, exploration, loss, target updates and optimizer are TorchRL's.
+The Q-network is the one module that varies (``conf/agent/network/``: its ``_target_`` names a
+class of :data:`safelane.registry.NETWORKS`, built with plain arguments); the actor, exploration, loss, target updates and optimizer are TorchRL's.
 """
 
 from __future__ import annotations
@@ -10,13 +10,12 @@ from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import torch
-from hydra.errors import InstantiationException
-from hydra.utils import instantiate
 from tensordict.nn import TensorDictSequential
 from torchrl.data import TensorSpec
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, TargetNetUpdater
 
+from safelane.registry import NETWORKS
 from safelane.transforms.keys import OBSERVATION
 
 #: ``agent.target_update``: Polyak averaging every update, or a copy every ``hard_update_interval``.
@@ -37,21 +36,12 @@ LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")  # DQNLoss's loss_function
 def make_q_network(
     network_cfg: Mapping[str, Any], observation_shape: Sequence[int], num_actions: int
 ) -> torch.nn.Module:
-    """The ``agent.network`` config's class (``_target_``), for this observation and action count.
-
-    A ``ValueError`` of the network's own argument checks is raised as is (not wrapped by Hydra).
-    """
-    try:
-        return instantiate(
-            network_cfg,
-            observation_shape=tuple(observation_shape),
-            num_actions=int(num_actions),
-            _convert_="all",
-        )
-    except InstantiationException as error:
-        if isinstance(error.__cause__, ValueError):
-            raise error.__cause__ from None
-        raise
+    """The ``agent.network`` config's registered class (``_target_``), for this observation and
+    action count; a ``ValueError`` names the bad key (an unregistered class, a nested
+    ``_target_``, the network's own argument checks)."""
+    return NETWORKS.build(
+        network_cfg, observation_shape=tuple(observation_shape), num_actions=int(num_actions)
+    )
 
 
 def make_actor(

@@ -9,14 +9,18 @@ A checkpoint at ``F`` frames is three entries of the run's ``checkpoints/`` fold
 - ``resume_<F>.pt``, **the resume state** that needs pickle (the simulator mid-episode, the
   collector's current step, RNG and optimizer states, schedules, counters): read only by
   :mod:`safelane.resume`, only from the run's own directory.
-- ``replay_<F>/``: the replay buffer and its priorities (TorchRL's ``dumps``).
+- ``replay_<F>/``: the replay buffer and its priorities (TorchRL's ``dumps``); the resume state
+  records its files' sizes and hashes (:mod:`safelane.replay_files`).
 
 Each is written under a temporary name and renamed, the agent file last, so a checkpoint exists only
-once it is complete, and a kill at any moment leaves the previous one intact.
+once it is complete, and a kill at any moment leaves the previous one intact; a failed write (a full
+disk) removes what it wrote and is a one-line :class:`CheckpointWriteError`.
 """
 
 from __future__ import annotations
 
+import errno
+import io
 import os
 import pickle
 import re
@@ -28,11 +32,19 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torchrl.data import PrioritizedSampler
+
+from safelane import replay_files
+from safelane.env import num_actions
+from safelane.transforms import KINEMATICS_FEATURES
+from safelane.validation import ConfigError, check_loaded_bounds, validate_agent_config
 
 FORMAT = "safelane-agent"
 FORMAT_VERSION = 2  # 1: SafeLane 0.1's single pickled checkpoint file
 _NAME = re.compile(r"^checkpoint_(\d+)\.pt$")
 CONVERT_HINT = "python -m safelane.convert_checkpoint"
+#: An agent file is ~0.6 MB (the paper's MLP): a larger file is refused before it is read.
+MAX_AGENT_FILE_BYTES = 256 * 2**20
 
 
 class CheckpointError(RuntimeError):
@@ -52,14 +64,58 @@ class AgentFile:
     frames: int
 
 
+class CheckpointWriteError(RuntimeError):
+    """A checkpoint could not be written (a full disk, no permission); the previous one is intact."""
+
+
 def write_atomically(path: Path, save) -> None:
-    """``save(file)`` into ``path.tmp``, synced, then renamed over ``path``."""
+    """``save(file)`` into ``path.tmp``, synced, then renamed over ``path``; on a failure the
+    temporary file is removed and ``path`` is left as it was.
+
+    ``save`` writes into memory first, so a full disk is ``OSError(ENOSPC)`` from the plain write
+    (torch's zip writer reports it as an unexplained ``RuntimeError``)."""
+    data = io.BytesIO()
+    save(data)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        save(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data.getbuffer())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _replay_dump_bytes(replay_buffer) -> int:
+    """About what ``replay_buffer.dumps`` writes: the storage at its full capacity, and a
+    prioritized sampler's two float64 trees."""
+    storage = replay_buffer.storage
+    if len(storage) == 0:
+        return 0
+    prioritized = isinstance(replay_buffer.sampler, PrioritizedSampler)
+    per_step = storage[0].bytes() + (16 if prioritized else 0)
+    return int(storage.max_size) * per_step
+
+
+def _check_space(directory: Path, needed: int) -> None:
+    """TorchRL writes the sampler's trees through a memory map, and a memory-mapped write to a
+    full disk kills the process with SIGBUS: refuse before starting instead."""
+    free = shutil.disk_usage(directory).free
+    if free < needed + 2**20:
+        raise OSError(
+            errno.ENOSPC,
+            f"No space left on device: the replay buffer needs about {needed / 2**20:.1f} MiB "
+            f"and 1 MiB to spare, {free / 2**20:.1f} MiB are free",
+        )
+
+
+def _reason(error: BaseException) -> str:
+    if isinstance(error, OSError) and error.strerror:
+        return error.strerror
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__
 
 
 class CheckpointManager:
@@ -90,18 +146,39 @@ class CheckpointManager:
     def save(
         self, agent: dict[str, Any], resume_state: dict[str, Any], frames: int, replay_buffer=None
     ) -> Path:
-        self.directory.mkdir(parents=True, exist_ok=True)
-        if replay_buffer is not None:
-            replay = self.replay_path(frames)
-            tmp_replay = replay.with_name(replay.name + ".tmp")
-            for stale in (tmp_replay, replay):
-                shutil.rmtree(stale, ignore_errors=True)
-            replay_buffer.dumps(tmp_replay)
-            os.replace(tmp_replay, replay)
-        write_atomically(self.resume_path(frames), lambda f: torch.save(resume_state, f))
+        """Writes the checkpoint at ``frames``; the resume state records the replay files
+        (:mod:`safelane.replay_files`). A failure (a full disk) removes what this save wrote and
+        raises :class:`CheckpointWriteError` naming the file: the previous checkpoint stays the
+        latest, intact."""
         agent = dict(agent, format=FORMAT, format_version=FORMAT_VERSION, frames=int(frames))
-        path = self.path(frames)
-        write_atomically(path, lambda f: torch.save(agent, f))
+        path, resume, replay = self.path(frames), self.resume_path(frames), self.replay_path(frames)
+        tmp_replay = replay.with_name(replay.name + ".tmp")
+        target = self.directory
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            if replay_buffer is not None:
+                for stale in (tmp_replay, replay):
+                    shutil.rmtree(stale, ignore_errors=True)
+                target = tmp_replay
+                _check_space(self.directory, _replay_dump_bytes(replay_buffer))
+                replay_buffer.dumps(tmp_replay)
+                resume_state = dict(resume_state, replay_files=replay_files.record(tmp_replay))
+                target = replay
+                os.replace(tmp_replay, replay)
+            target = resume
+            write_atomically(resume, lambda f: torch.save(resume_state, f))
+            target = path
+            write_atomically(path, lambda f: torch.save(agent, f))
+        except BaseException as error:
+            if not path.exists():  # no checkpoint at ``frames``: nothing of it may stay
+                for partial in (tmp_replay, replay):
+                    shutil.rmtree(partial, ignore_errors=True)
+                resume.unlink(missing_ok=True)
+            if not isinstance(error, Exception):  # an interruption: not a write error
+                raise
+            latest = self.latest()
+            kept = f"the last checkpoint, {latest}, is intact" if latest else "no checkpoint yet"
+            raise CheckpointWriteError(f"cannot write {target}: {_reason(error)}; {kept}") from None
         self._prune()
         return path
 
@@ -139,6 +216,12 @@ def load_agent(path: str | Path) -> AgentFile:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
+    size = path.stat().st_size
+    _check(
+        size <= MAX_AGENT_FILE_BYTES,
+        path,
+        f"is {size:,} bytes: an agent file is at most {MAX_AGENT_FILE_BYTES:,}",
+    )
     try:
         if not zipfile.is_zipfile(path):  # torch.save's format is a zip archive
             raise ValueError("not a zip archive")
@@ -197,12 +280,28 @@ def load_agent(path: str | Path) -> AgentFile:
         _is_state_dict(state["loss_module"]), path, "'loss_module' is not a state dict of tensors"
     )
     _check(isinstance(state["frames"], int), path, "'frames' is not an integer")
-    from safelane.validation import ConfigError, validate_agent_config
-
-    try:
+    for entry in ("actor", "loss_module"):
+        bad = [
+            k for k, v in state[entry].items() if v.is_floating_point() and not v.isfinite().all()
+        ]
+        _check(not bad, path, f"'{entry}' holds non-finite (NaN or inf) weights in {bad[:3]}")
+    try:  # bounds first: nothing is built from an oversized config
+        check_loaded_bounds(config)
         validate_agent_config(config)
     except ConfigError as error:
         raise CheckpointError(f"checkpoint {path}: its config is unusable ({error})") from None
+    expected = [int(config["env"]["observation_vehicles"]), len(KINEMATICS_FEATURES)]
+    _check(
+        list(shape) == expected,
+        path,
+        f"observation_shape={list(shape)} does not match its config's env ({expected})",
+    )
+    actions = num_actions(config["env"]["actions"])
+    _check(
+        state["num_actions"] == actions,
+        path,
+        f"num_actions={state['num_actions']} does not match its config's env.actions ({actions})",
+    )
     return AgentFile(
         path=path,
         config=dict(config),

@@ -11,6 +11,9 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from safelane import hydra_access
+from safelane.run_dir import lock_run_dir, publish_locks
+
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 #: Hydra flags after which no job runs (help, config printing, completion): nothing to check.
 _INFO_FLAGS = {
@@ -36,6 +39,19 @@ _VALUE_FLAGS = {
 }
 
 
+def positive_int(text: str) -> int:
+    """An ``argparse`` type for a count (frames, steps, runs): an integer >= 1."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is out of range: must be >= 1")
+    return value
+
+
 def fail(message: str, code: int = 2) -> None:
     """Print ``error: <message>`` (one line) to stderr and exit."""
     print(f"error: {' '.join(str(message).split())}", file=sys.stderr)
@@ -45,14 +61,7 @@ def fail(message: str, code: int = 2) -> None:
 def expand_sweep(overrides: Sequence[str]) -> list[list[str]]:
     """Every override list a multirun would launch: Hydra's basic sweeper's own expansion
     (``a=1,2``, ``range()``, ``choice()``, ``glob()`` over config groups)."""
-    from hydra._internal.config_loader_impl import ConfigLoaderImpl
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra._internal.utils import create_config_search_path
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    loader = ConfigLoaderImpl(config_search_path=create_config_search_path(str(CONF_DIR)))
-    parsed = OverridesParser.create(config_loader=loader).parse_overrides(list(overrides))
-    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+    return hydra_access.expand_sweep(CONF_DIR, overrides)
 
 
 def _is_group(key: str) -> bool:
@@ -105,17 +114,28 @@ def _run_dir(cfg: DictConfig, job_num: int, multirun: bool) -> Path | None:
         return None
 
 
+def _is_timestamped(cfg: DictConfig, multirun: bool) -> bool:
+    """Whether the job's run directory is named after the time (Hydra's default, ``${now:...}``):
+    Hydra fixes the name only when it starts the job, perhaps a second after this preflight."""
+    node = cfg.hydra.sweep if multirun else cfg.hydra.run
+    return "${now:" in str(OmegaConf.to_container(node, resolve=False).get("dir"))
+
+
 def preflight(
     argv: Sequence[str],
     config_name: str,
     validate: Callable,
     check_jobs: Callable[[list], None] | None = None,
     open_groups: Mapping[str, Callable] | None = None,
+    lock_run_dirs: bool = False,
 ) -> None:
     """Compose and validate every job of the command line; exit with one line on the first error.
 
     Runs before Hydra creates any run directory, so bad input leaves nothing behind.
     ``check_jobs([(config, run_dir), ...])`` may check the jobs together (e.g. their run dirs).
+    ``lock_run_dirs``: lock each job's run directory for this process (:mod:`safelane.run_dir`):
+    an existing one before ``check_jobs`` reads it, a new one (created) once all checks passed; a
+    timestamped one is locked by its job, once Hydra has named it.
     """
     if any(arg.split("=")[0] in _INFO_FLAGS for arg in argv):
         return
@@ -130,19 +150,31 @@ def preflight(
     try:
         combos = expand_sweep(overrides) if multirun else [overrides]
         with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-            jobs = []
+            jobs, timestamped = [], set()
             for num, combo in enumerate(combos):
                 cfg = compose(
                     config_name, overrides=[*combo, *hydra_overrides], return_hydra_config=True
                 )
                 run_dir = _run_dir(cfg, num, multirun)
+                if run_dir is not None and _is_timestamped(cfg, multirun):
+                    timestamped.add(run_dir)
                 with open_dict(cfg):
                     del cfg["hydra"]
                 check_added_keys(config_name, combo, cfg, open_groups or {})
                 validate(cfg)
                 jobs.append((cfg, run_dir))
+        run_dirs = [run_dir for _, run_dir in jobs if run_dir is not None]
+        if lock_run_dirs:  # a running run's directory is refused before anything reads it
+            for run_dir in run_dirs:
+                if run_dir.is_dir():
+                    lock_run_dir(run_dir)
         if check_jobs is not None:
             check_jobs(jobs)
+        if lock_run_dirs:
+            for run_dir in run_dirs:
+                if run_dir not in timestamped:
+                    lock_run_dir(run_dir)
+            publish_locks()
     except Exception as error:  # Hydra's and ours: all are a bad command line here
         fail(str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__)
 
@@ -153,5 +185,5 @@ def remove_fresh_run_dir(run_dir: Path) -> None:
     if not run_dir.is_dir():
         return
     entries = {p.name for p in run_dir.iterdir()}
-    if entries <= {".hydra", "train.log", "evaluate.log"}:
+    if entries <= {".hydra", "train.log", "evaluate.log", ".lock"}:
         shutil.rmtree(run_dir, ignore_errors=True)

@@ -20,7 +20,9 @@ import sys
 from pathlib import Path
 
 import torch
+from torchrl.data import OneHot
 
+from safelane.agent import make_actor, make_loss
 from safelane.checkpoint import FORMAT, FORMAT_VERSION, CheckpointError, write_atomically
 
 _MLP = "safelane.networks.MLPQNetwork"
@@ -62,10 +64,6 @@ def _by_order(new: dict, old: dict, what: str) -> dict:
 
 
 def convert(old_path: Path, new_path: Path) -> Path:
-    from torchrl.data import OneHot
-
-    from safelane.agent import make_actor, make_loss
-
     old = torch.load(old_path, map_location="cpu", weights_only=False)  # trusted by the user
     if not isinstance(old, dict) or not {"config", "actor", "loss_module"} <= old.keys():
         raise CheckpointError(f"checkpoint {old_path} is not a SafeLane 0.1 checkpoint")

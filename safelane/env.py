@@ -10,7 +10,7 @@ from typing import Any
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless pygame, before highway-env imports it
 
 import highway_env  # noqa: E402, F401  (registers highway-v0 and highway-fast-v0)
-from hydra.utils import instantiate  # noqa: E402
+from highway_env.envs.common.action import DiscreteMetaAction  # noqa: E402
 from torchrl.envs import (  # noqa: E402
     ActionMask,
     Compose,
@@ -20,7 +20,9 @@ from torchrl.envs import (  # noqa: E402
     TransformedEnv,
 )
 
+from safelane.registry import SHIELDS  # noqa: E402
 from safelane.sim import make_highway  # noqa: E402
+from safelane.torchrl_access import refresh_action_mask  # noqa: E402
 from safelane.transforms import (  # noqa: E402
     KINEMATICS_OBSERVATION,
     AdaptiveSafetyReward,
@@ -43,8 +45,6 @@ ACTION_SETS = {
 
 def num_actions(actions: str) -> int:
     """How many discrete actions an ``env.actions`` set has (highway-env's own tables)."""
-    from highway_env.envs.common.action import DiscreteMetaAction
-
     table = (
         DiscreteMetaAction.ACTIONS_LAT if actions == "lateral" else DiscreteMetaAction.ACTIONS_ALL
     )
@@ -143,7 +143,7 @@ def make_transforms(
         ),
     ]
     if shield_cfg and shield_cfg.get("_target_"):
-        shield = instantiate(
+        shield = SHIELDS.build(
             shield_cfg, lanes_count=lanes, num_actions=num_actions(env_cfg["actions"])
         )
         # ActionMask: the env's random actions (the collector's warm-up) respect the mask too
@@ -172,7 +172,7 @@ def apply_action_mask(env: TransformedEnv, step) -> None:
     ``ActionMask`` does after every step, so its random actions respect it."""
     for transform in env.transform:
         if isinstance(transform, ActionMask):
-            transform._call(step)
+            refresh_action_mask(transform, step)
 
 
 def observation_shape(env: EnvBase) -> tuple[int, ...]:

@@ -1,15 +1,54 @@
-"""A trained agent as a TorchRL policy: ``load_policy(path)`` for users, ``build_actor`` for the
-evaluation."""
+"""A trained agent as a TorchRL policy and its env: ``load_policy(path)`` and ``load_env(path)``
+for users, ``build_actor`` for the evaluation.
+
+An agent trained with a shield (``shield=ttc``) drives only through it: the policy takes the best
+action the shield's ``action_mask`` allows, and the env that :func:`load_env` builds writes that
+mask, as in training and in ``evaluate.py``.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
+from highway_env.envs import HighwayEnv, HighwayEnvFast
 from torchrl.data import OneHot
+from torchrl.envs import TransformedEnv
 from torchrl.modules import QValueActor
 
 from safelane.agent import make_actor
 from safelane.checkpoint import AgentFile, CheckpointError, load_agent
+from safelane.env import make_env, num_actions
+from safelane.registry import SHIELDS
+from safelane.validation import ConfigError, check_loaded_bounds, validate_env
+
+#: ``load_env(scenario=...)``: stock highway-env's own traffic of each env id (its
+#: ``default_config``), the keys ``evaluate.py``'s named scenarios fix (``conf/eval/default.yaml``).
+SCENARIO_ENVS = {"highway-v0": HighwayEnv, "highway-fast-v0": HighwayEnvFast}
+SCENARIO_KEYS = (
+    "lanes_count",
+    "vehicles_count",
+    "vehicles_density",
+    "duration",
+    "policy_frequency",
+    "simulation_frequency",
+)
+
+
+def _agent(agent: str | Path | AgentFile) -> AgentFile:
+    return agent if isinstance(agent, AgentFile) else load_agent(agent)
+
+
+def shield_mask_key(config: Mapping[str, Any]) -> str | None:
+    """The action-mask key of the shield an agent's config carries (None: no shield)."""
+    shield = config.get("shield") or {}
+    if not shield:
+        return None
+    env = config["env"]
+    return SHIELDS.build(
+        shield, lanes_count=int(env["lanes_count"]), num_actions=num_actions(env["actions"])
+    ).action_mask_key
 
 
 def build_actor(agent: AgentFile, action_mask_key: str | None = None) -> QValueActor:
@@ -28,17 +67,55 @@ def build_actor(agent: AgentFile, action_mask_key: str | None = None) -> QValueA
     return actor.eval()
 
 
-def load_policy(path: str | Path) -> QValueActor:
-    """The greedy policy of a checkpoint, ready to run on the SafeLane env it was trained for.
+def load_policy(agent: str | Path | AgentFile) -> QValueActor:
+    """The greedy policy of a checkpoint, with its shield: on the env of :func:`load_env`, it
+    takes the actions ``evaluate.py`` takes.
 
-    The file is loaded without running any code (``torch.load(weights_only=True)``) and checked
-    entry by entry first; a bad file raises :class:`~safelane.checkpoint.CheckpointError` with
-    a one-line message. Build the env from the same file's config::
-
-        agent = load_agent(path)
-        env = make_env(agent.config["env"], agent.config["reward"], agent.config["metrics"])
-        env.rollout(100, load_policy(path))
-
-    Run it under ``set_exploration_type(ExplorationType.DETERMINISTIC)`` (it has no exploration).
+    The file is loaded without running any code (``torch.load(weights_only=True)``, only
+    registered classes built) and checked entry by entry first; a bad file raises
+    :class:`~safelane.checkpoint.CheckpointError` with a one-line message. A shielded agent's
+    policy reads the shield's ``action_mask`` from its input, so it runs only on an env that
+    writes one (a ``KeyError`` naming the key otherwise). Run it under
+    ``set_exploration_type(ExplorationType.DETERMINISTIC)`` (it has no exploration).
     """
-    return build_actor(load_agent(path))
+    agent = _agent(agent)
+    return build_actor(agent, action_mask_key=shield_mask_key(agent.config))
+
+
+def load_env(
+    agent: str | Path | AgentFile,
+    seed: int | None = None,
+    scenario: str | None = None,
+    **env_overrides: Any,
+) -> TransformedEnv:
+    """The SafeLane env an agent was trained for, its shield included (if it has one).
+
+    ``scenario``: ``"highway-v0"`` or ``"highway-fast-v0"``, that env with stock highway-env's
+    own traffic (what ``evaluate.py``'s named scenarios are; None: the training env's traffic).
+    ``env_overrides``: any ``env`` config key (e.g. ``vehicles_density=2.0``), checked as a
+    training config's; a bad one is a one-line :class:`~safelane.validation.ConfigError`.
+    """
+    agent = _agent(agent)
+    config = agent.config
+    env_cfg = dict(config["env"])
+    if scenario is not None:
+        if scenario not in SCENARIO_ENVS:
+            raise ConfigError(
+                f"scenario={scenario!r} is unknown: must be one of {list(SCENARIO_ENVS)}"
+            )
+        stock = SCENARIO_ENVS[scenario].default_config()
+        env_cfg.update(id=scenario, **{key: stock[key] for key in SCENARIO_KEYS})
+    unknown = sorted(set(env_overrides) - set(env_cfg))
+    if unknown:
+        raise ConfigError(f"env.{unknown[0]} is not a known key: env takes {sorted(env_cfg)}")
+    env_cfg.update(env_overrides)
+    checked = dict(config, env=env_cfg)
+    check_loaded_bounds(checked)
+    validate_env(checked)
+    return make_env(
+        env_cfg,
+        config["reward"],
+        config["metrics"],
+        seed=seed,
+        shield_cfg=config.get("shield") or None,
+    )

@@ -7,7 +7,7 @@ place to mend (the resume-after-SIGKILL test fails loudly first).
 from __future__ import annotations
 
 from tensordict import TensorDictBase
-from torchrl.envs import EnvBase, SerialEnv
+from torchrl.envs import ActionMask, EnvBase, SerialEnv
 
 
 def gym_env(env: EnvBase):
@@ -41,3 +41,9 @@ def set_gym_envs(env: EnvBase, gym_envs_: list) -> None:
 def collector_step(collector) -> TensorDictBase:
     """The collector's current step (the TensorDict it steps from; transform state included)."""
     return collector._carrier
+
+
+def refresh_action_mask(transform: ActionMask, step: TensorDictBase) -> None:
+    """Give the env's action spec the mask of ``step`` (a restored collector step), as
+    ``ActionMask`` does after every step (its ``_call``: TorchRL has no public way)."""
+    transform._call(step)

@@ -2,12 +2,15 @@
 
 Read top to bottom: :func:`make_parts` builds the components, :func:`train` runs one loop over
 collected batches that stores the batch, runs ``updates_per_batch`` optimisation steps, decays
-epsilon, evaluates greedily now and then, logs, and checkpoints. Resuming is :mod:`safelane.resume`,
+epsilon, evaluates greedily now and then, logs, and checkpoints. SIGINT and SIGTERM stop it at the
+end of a batch, with a checkpoint there (:class:`StopRequests`). Resuming is :mod:`safelane.resume`,
 logging :mod:`safelane.logs`.
 """
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -52,6 +55,49 @@ from safelane.rollout import greedy_episode
 
 class NonFiniteError(RuntimeError):
     """Training produced a NaN or inf loss or Q-value."""
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM stopped training; ``exit_code`` is the shell's 128 + signal number."""
+
+    def __init__(self, signum: int, message: str):
+        super().__init__(message)
+        self.exit_code = 128 + signum
+
+
+class _SignalAgain(BaseException):
+    """A second stop signal: raised wherever the run is (a BaseException, as KeyboardInterrupt,
+    so that no ``except Exception`` on the way takes it for an error of its own)."""
+
+    def __init__(self, signum: int):
+        self.signum = signum
+
+
+class StopRequests:
+    """SIGINT (Ctrl-C) and SIGTERM while training, as a request: the loop finishes its batch,
+    writes a checkpoint there (a resume from any batch's end is exact) and raises
+    :class:`Interrupted`. A second signal stops at once; the last checkpoint is then the
+    newest complete one (writes are atomic). Only the main thread can take signals."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._previous: dict = {}
+
+    def _request(self, signum, _frame) -> None:
+        if self.signum is not None:
+            raise _SignalAgain(signum)
+        self.signum = signum
+
+    def __enter__(self) -> StopRequests:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._request) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *_) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
 
 
 @dataclass
@@ -201,8 +247,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     def evaluate() -> dict[str, float]:
         return evaluate_greedy(parts.eval_env, parts.actor, eval_seeds, table, seconds_per_step)
 
-    counters, state = restore(parts, checkpoints, latest) if latest else (Counters(), None)
-    logs = RunLogs(cfg, run_dir, [m.name for m in table], counters.frames)
+    counters, point = restore(parts, checkpoints, latest) if latest else (Counters(), None)
     if latest is not None:
         print(f"resuming {latest} at frame {counters.frames}")
         if counters.frames >= total_frames:
@@ -218,61 +263,85 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
         init_random_frames=max(warmup - counters.frames, 0),
         auto_register_policy_transforms=False,  # the Q-network needs no InitTracker
     )
-    if state is not None:
-        restore_collector(parts, collector, state)
+    if point is not None:
+        restore_collector(parts, collector, point)
+    # only once the whole checkpoint is restored: a refused one leaves the logs as they were
+    logs = RunLogs(cfg, run_dir, [m.name for m in table], counters.frames)
 
     recent = {name: deque(maxlen=20) for name in (episode.SHAPED_RETURN, episode.COLLISION)}
     start, start_frames, paused = time.perf_counter(), counters.frames, 0.0
     progress = tqdm.tqdm(
         total=total_frames, initial=counters.frames, unit="frame", disable=not cfg.progress_bar
     )
-    for data in collector:
-        counters.frames += data.numel()
-        frames = counters.frames
-        steps = data.reshape(-1)
-        parts.replay_buffer.extend(
-            steps if parts.stored_keys is None else steps.select(*parts.stored_keys)
-        )
-        metrics: dict[str, float] = {}
-        done = data["next", "done"].squeeze(-1)
-        if done.any():
-            finished = episode.compute(table, data["next"][done], seconds_per_step)
-            logs.episodes.write(counters.episodes, frames, finished)
-            counters.episodes += int(done.sum())
-            for name, values in recent.items():
-                values.extend(finished[name].tolist())
-            metrics.update({f"train/{name}": v.mean().item() for name, v in finished.items()})
-        if frames >= warmup:
-            num_updates = int(budget.updates_per_batch)
-            metrics.update(learn(parts, num_updates, float(cfg.agent.max_grad_norm), frames))
-            counters.updates += num_updates
-        if frames > warmup:  # epsilon decays over the frames the policy collects, not the warm-up's
-            parts.egreedy.step(data.numel())
-        collector.update_policy_weights_()
+    with StopRequests() as stop:
+        try:
+            for data in collector:
+                counters.frames += data.numel()
+                frames = counters.frames
+                steps = data.reshape(-1)
+                parts.replay_buffer.extend(
+                    steps if parts.stored_keys is None else steps.select(*parts.stored_keys)
+                )
+                metrics: dict[str, float] = {}
+                done = data["next", "done"].squeeze(-1)
+                if done.any():
+                    finished = episode.compute(table, data["next"][done], seconds_per_step)
+                    logs.episodes.write(counters.episodes, frames, finished)
+                    counters.episodes += int(done.sum())
+                    for name, values in recent.items():
+                        values.extend(finished[name].tolist())
+                    metrics.update(
+                        {f"train/{name}": v.mean().item() for name, v in finished.items()}
+                    )
+                if frames >= warmup:
+                    num_updates = int(budget.updates_per_batch)
+                    metrics.update(
+                        learn(parts, num_updates, float(cfg.agent.max_grad_norm), frames)
+                    )
+                    counters.updates += num_updates
+                if frames > warmup:  # epsilon decays over the frames the policy collects
+                    parts.egreedy.step(data.numel())
+                collector.update_policy_weights_()
 
-        fps = (frames - start_frames) / (time.perf_counter() - start - paused)
-        metrics["train/epsilon"] = parts.egreedy.eps.item()
-        metrics["time/fps"] = fps  # wall clock: the only logged value that is not deterministic
-        if parts.beta_schedule is not None:
-            metrics["train/beta"] = float(parts.replay_buffer.sampler.beta)
-        paused_from = time.perf_counter()  # evaluation and checkpoints are not counted in fps
-        last = frames == total_frames
-        if crossed(frames, data.numel(), int(greedy.interval_frames)) or last:
-            final = evaluate()
-            metrics.update({f"greedy_eval/{name}": value for name, value in final.items()})
-        logs.scalars(metrics, frames)
-        if crossed(frames, data.numel(), int(cfg.checkpoint.interval_frames)) or last:
-            path = checkpoints.save(
-                *capture(parts, counters, collector), frames, parts.replay_buffer
-            )
-        paused += time.perf_counter() - paused_from
-        progress.update(data.numel())
-        progress.set_postfix(
-            fps=f"{fps:.0f}",
-            eps=f"{parts.egreedy.eps.item():.2f}",
-            **{name: f"{np.mean(v):.2f}" if v else "-" for name, v in recent.items()},
-        )
-    progress.close()
+                fps = (frames - start_frames) / (time.perf_counter() - start - paused)
+                metrics["train/epsilon"] = parts.egreedy.eps.item()
+                metrics["time/fps"] = fps  # wall clock: the only logged value not deterministic
+                if parts.beta_schedule is not None:
+                    metrics["train/beta"] = float(parts.replay_buffer.sampler.beta)
+                paused_from = time.perf_counter()  # evaluation and checkpoints: not in fps
+                last = frames == total_frames
+                if crossed(frames, data.numel(), int(greedy.interval_frames)) or last:
+                    final = evaluate()
+                    metrics.update({f"greedy_eval/{name}": value for name, value in final.items()})
+                logs.scalars(metrics, frames)
+                interval = crossed(frames, data.numel(), int(cfg.checkpoint.interval_frames))
+                if interval or last or stop.signum is not None:
+                    path = checkpoints.save(
+                        *capture(parts, counters, collector), frames, parts.replay_buffer
+                    )
+                if stop.signum is not None and not last:
+                    raise Interrupted(
+                        stop.signum,
+                        f"interrupted by {signal.Signals(stop.signum).name} at frame {frames} "
+                        f"({path.name} written): rerun the same command to resume",
+                    )
+                paused += time.perf_counter() - paused_from
+                progress.update(data.numel())
+                progress.set_postfix(
+                    fps=f"{fps:.0f}",
+                    eps=f"{parts.egreedy.eps.item():.2f}",
+                    **{name: f"{np.mean(v):.2f}" if v else "-" for name, v in recent.items()},
+                )
+        except _SignalAgain as again:  # stopped mid-batch: its checkpoint is not written
+            latest = checkpoints.latest()
+            raise Interrupted(
+                again.signum,
+                f"interrupted by {signal.Signals(again.signum).name} (twice) at frame "
+                f"{counters.frames}: rerun the same command to "
+                f"{f'resume from {latest.name}' if latest else 'start again'}",
+            ) from None
+        finally:
+            progress.close()
     collector.shutdown()
     final["fps"] = (counters.frames - start_frames) / (time.perf_counter() - start - paused)
     for env in (parts.env, parts.eval_env):

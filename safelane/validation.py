@@ -12,8 +12,62 @@ from __future__ import annotations
 
 import inspect
 import math
+import re
 from collections.abc import Callable, Mapping
 from typing import Any
+
+import torch
+
+from safelane.agent import (
+    LOSS_FUNCTIONS,
+    TARGET_UPDATER_SETTINGS,
+    TARGET_UPDATERS,
+    make_q_network,
+)
+from safelane.env import (
+    ACTION_SETS,
+    ENV_IDS,
+    FEATURES_SET_BY_ENV,
+    LONGITUDINAL,
+    make_reward,
+    num_actions,
+)
+from safelane.logs import LOGGER_KINDS
+from safelane.registry import HYDRA_KEYS, NETWORKS, SHIELDS
+from safelane.replay import REPLAY_BUFFERS, REPLAY_STORE
+from safelane.transforms import (
+    KINEMATICS_FEATURES,
+    AdaptiveSafetyReward,
+    EpisodeStatistics,
+    NormalizeKinematics,
+    SafetyFeatures,
+)
+
+#: The most parameters a Q-network may have (checked on the meta device, before any allocation):
+#: the paper's MLP has ~80,000, the attention network ~30,000.
+MAX_PARAMETERS = 20_000_000
+MAX_WIDTH, MAX_LAYERS = 65_536, 64  # any integer / list argument of a Q-network
+
+#: Bounds on a config loaded from a file (an agent someone gave you), so that evaluating it cannot
+#: run for hours or fill the memory: stock highway-v0 is 50 vehicles, 4 lanes, 40 s at 15 Hz.
+LOADED_BOUNDS = {
+    "env.vehicles_count": 500,
+    "env.lanes_count": 10,
+    "env.duration": 3600,  # [s]
+    "env.policy_frequency": 100,  # [Hz]
+    "env.simulation_frequency": 100,  # [Hz]
+    "env.observation_vehicles": 100,
+}
+#: vehicles x duration x simulation frequency: ~170 times stock highway-v0's 30,000
+MAX_VEHICLE_STEPS = 5_000_000
+#: The shape of a loaded config: nesting depth, list length, string length, entries in all.
+MAX_DEPTH, MAX_ITEMS, MAX_STRING, MAX_NODES = 8, 64, 1000, 10_000
+#: Config keys whose values become a part of the run directory's path (``conf/config.yaml``).
+PATH_NAME_KEYS = ("experiment_name",)
+NAME = re.compile(r"[A-Za-z0-9._-]+")
+MAX_NAME_LENGTH = 100
+#: The only places a loaded config may name a class (a registered one, :mod:`safelane.registry`).
+TARGET_SLOTS = ("agent.network._target_", "shield._target_")
 
 
 class ConfigError(ValueError):
@@ -70,15 +124,10 @@ def _build(prefix: str, allowed: list[str], settings: Mapping[str, Any], build: 
 
 
 def reward_settings() -> list[str]:
-    from safelane.transforms import AdaptiveSafetyReward
-
     return ["name", *arguments(AdaptiveSafetyReward)]
 
 
 def feature_settings() -> list[str]:
-    from safelane.env import FEATURES_SET_BY_ENV
-    from safelane.transforms import SafetyFeatures
-
     return arguments(SafetyFeatures, exclude=FEATURES_SET_BY_ENV)
 
 
@@ -87,9 +136,6 @@ OPEN_GROUPS = {"reward": reward_settings, "env.features": feature_settings}
 
 
 def validate_env(cfg: Mapping[str, Any]) -> None:
-    from safelane.env import ACTION_SETS, ENV_IDS, LONGITUDINAL
-    from safelane.transforms import SafetyFeatures
-
     _choice(cfg, "env.id", ENV_IDS)
     actions = _choice(cfg, "env.actions", ACTION_SETS)
     if _choice(cfg, "env.longitudinal", LONGITUDINAL) == "idm":
@@ -121,8 +167,6 @@ def validate_env(cfg: Mapping[str, Any]) -> None:
         ">= 2 (the ego and one other)",
         integer=True,
     )
-    from safelane.transforms import NormalizeKinematics
-
     scales = _get(cfg, "env.observation_scales")
     _build(
         "env.observation_scales.",
@@ -140,15 +184,11 @@ def validate_env(cfg: Mapping[str, Any]) -> None:
 
 
 def validate_reward(cfg: Mapping[str, Any]) -> None:
-    from safelane.env import make_reward
-
     reward = _get(cfg, "reward")
     _build("reward.", reward_settings(), reward, lambda: make_reward(reward))
 
 
 def validate_metrics(cfg: Mapping[str, Any]) -> None:
-    from safelane.transforms import EpisodeStatistics
-
     metrics = _get(cfg, "metrics")
     allowed = ["ttc_thresholds", "headway_thresholds"]
     _build(
@@ -162,15 +202,6 @@ def validate_metrics(cfg: Mapping[str, Any]) -> None:
 
 
 def validate_agent(cfg: Mapping[str, Any]) -> None:
-    from safelane.agent import (
-        LOSS_FUNCTIONS,
-        TARGET_UPDATER_SETTINGS,
-        TARGET_UPDATERS,
-        make_q_network,
-    )
-    from safelane.env import num_actions
-    from safelane.transforms import KINEMATICS_FEATURES
-
     _number(cfg, "agent.gamma", lambda v: 0 < v <= 1, "in (0, 1]")
     _number(cfg, "agent.lr", lambda v: v > 0, "> 0")
     _number(cfg, "agent.batch_size", lambda v: v >= 1, ">= 1", integer=True)
@@ -185,45 +216,51 @@ def validate_agent(cfg: Mapping[str, Any]) -> None:
     )
     _number(cfg, "agent.eps_decay_frames", lambda v: v >= 1, ">= 1", integer=True)
 
-    network = dict(_get(cfg, "agent.network"))
-    target_class = network.get("_target_")
-    if not isinstance(target_class, str):
-        raise ConfigError("agent.network._target_ is missing: name the Q-network class")
-    try:
-        from hydra.utils import get_class
-
-        network_class = get_class(target_class)
-    except Exception:
-        raise ConfigError(
-            f"agent.network._target_={target_class!r} is not an importable class"
-        ) from None
-    allowed = ["_target_", *arguments(network_class, exclude=("observation_shape", "num_actions"))]
+    network = _get(cfg, "agent.network")
     rows = int(_get(cfg, "env.observation_vehicles"))
     actions = num_actions(_get(cfg, "env.actions"))
-    _build(
-        "agent.network.",
-        allowed,
-        network,
-        lambda: make_q_network(network, (rows, len(KINEMATICS_FEATURES)), actions),
-    )
+    network_class, settings = _resolve(NETWORKS, "agent.network.", network)
+    for key, value in settings.items():
+        sizes = value if isinstance(value, list) else [value]
+        if len(sizes) > MAX_LAYERS or any(
+            isinstance(n, int) and not isinstance(n, bool) and n > MAX_WIDTH for n in sizes
+        ):
+            raise ConfigError(
+                f"agent.network.{key}={value!r} is out of range: at most {MAX_LAYERS} layers "
+                f"of at most {MAX_WIDTH} units"
+            )
+    allowed = ["_target_", *arguments(network_class, exclude=("observation_shape", "num_actions"))]
+    with torch.device("meta"):  # checks the arguments and counts parameters, allocating nothing
+        built = _build(
+            "agent.network.",
+            allowed,
+            network,
+            lambda: make_q_network(network, (rows, len(KINEMATICS_FEATURES)), actions),
+        )
+    count = sum(p.numel() for p in built.parameters())
+    if count > MAX_PARAMETERS:
+        raise ConfigError(
+            f"agent.network has {count:,} parameters: must be at most {MAX_PARAMETERS:,}"
+        )
+
+
+def _resolve(registry, prefix: str, settings: Any) -> tuple[type, dict]:
+    """The registered class and plain arguments of a ``_target_`` entry (:mod:`safelane.registry`):
+    never an import, never a nested build."""
+    try:
+        return registry.resolve(settings)
+    except ValueError as error:
+        raise ConfigError(f"{prefix}{error}") from None
 
 
 def validate_shield(cfg: Mapping[str, Any]) -> None:
-    """No shield (an empty group), or a transform class (``_target_``) and its arguments."""
-    shield = dict(cfg.get("shield") or {})
+    """No shield (an empty group), or a registered transform class (``_target_``) and its
+    arguments."""
+    shield = cfg.get("shield") or {}
     if not shield:
         return
-    target_class = shield.get("_target_")
-    try:
-        from hydra.utils import get_class
-
-        shield_class = get_class(target_class)
-    except Exception:
-        raise ConfigError(f"shield._target_={target_class!r} is not an importable class") from None
-    from safelane.env import num_actions
-
+    shield_class, kwargs = _resolve(SHIELDS, "shield.", shield)
     allowed = ["_target_", *arguments(shield_class, exclude=("lanes_count", "num_actions"))]
-    kwargs = {k: v for k, v in shield.items() if k != "_target_"}
     lanes, actions = int(_get(cfg, "env.lanes_count")), num_actions(_get(cfg, "env.actions"))
     _build(
         "shield.",
@@ -231,6 +268,55 @@ def validate_shield(cfg: Mapping[str, Any]) -> None:
         shield,
         lambda: shield_class(lanes_count=lanes, num_actions=actions, **kwargs),
     )
+
+
+def check_loaded_bounds(cfg: Mapping[str, Any]) -> None:
+    """A config loaded from a file (agent file, resume state) is plain data of a bounded size
+    whose env is bounded by :data:`LOADED_BOUNDS`: checked before anything is built."""
+    nodes = 0
+
+    def walk(value: Any, where: str, depth: int) -> None:
+        nonlocal nodes
+        nodes += 1
+        if nodes > MAX_NODES or depth > MAX_DEPTH:
+            raise ConfigError(
+                f"the config is too large (over {MAX_NODES} entries or {MAX_DEPTH} levels)"
+            )
+        if isinstance(value, str) and len(value) > MAX_STRING:
+            raise ConfigError(
+                f"{where} is a string of {len(value)} characters: at most {MAX_STRING}"
+            )
+        if isinstance(value, str) and "${" in value:  # a saved config is resolved: no resolvers
+            raise ConfigError(f"{where}={value!r} holds an interpolation")
+        if isinstance(value, (list, tuple)):
+            if len(value) > MAX_ITEMS:
+                raise ConfigError(f"{where} has {len(value)} items: at most {MAX_ITEMS}")
+            for i, item in enumerate(value):
+                walk(item, f"{where}[{i}]", depth + 1)
+        elif isinstance(value, Mapping):
+            for key, item in value.items():
+                name = f"{where}.{key}" if where else str(key)
+                if not isinstance(key, str):
+                    raise ConfigError(f"{where}: key {key!r} is not a string")
+                if key in HYDRA_KEYS and name not in TARGET_SLOTS:
+                    raise ConfigError(f"{name}: a {key!r} is allowed only in {list(TARGET_SLOTS)}")
+                walk(item, name, depth + 1)
+        elif not isinstance(value, (str, int, float, bool, type(None))):
+            raise ConfigError(f"{where}={value!r} is not a plain value")
+
+    walk(cfg, "", 0)
+    for key, limit in LOADED_BOUNDS.items():
+        _number(cfg, key, lambda v, limit=limit: v <= limit, f"<= {limit}", integer=True)
+    steps = (
+        _get(cfg, "env.vehicles_count")
+        * _get(cfg, "env.duration")
+        * _get(cfg, "env.simulation_frequency")
+    )
+    if steps > MAX_VEHICLE_STEPS:
+        raise ConfigError(
+            f"env.vehicles_count x env.duration x env.simulation_frequency = {steps:,} simulated "
+            f"vehicle steps per episode: at most {MAX_VEHICLE_STEPS:,}"
+        )
 
 
 def validate_agent_config(cfg: Mapping[str, Any]) -> None:
@@ -245,9 +331,7 @@ def validate_agent_config(cfg: Mapping[str, Any]) -> None:
 
 def validate_train_config(cfg: Mapping[str, Any]) -> None:
     """Raises :class:`ConfigError` on the first bad value of a training config."""
-    from safelane.logs import LOGGER_KINDS
-    from safelane.replay import REPLAY_BUFFERS, REPLAY_STORE
-
+    validate_path_names(cfg)
     validate_agent_config(cfg)
 
     kind = _choice(cfg, "replay.kind", REPLAY_BUFFERS)
@@ -304,30 +388,18 @@ def validate_train_config(cfg: Mapping[str, Any]) -> None:
     _choice(cfg, "logger.kind", LOGGER_KINDS)
 
 
-def check_train_jobs(jobs: list) -> None:
-    """Checks the jobs of one command line together, before Hydra writes anything
-    (``jobs``: ``(config, run_dir or None)`` pairs, None for a fresh timestamped directory):
-
-    - two jobs of a sweep must not share a run directory;
-    - a job whose run directory already holds checkpoints must be resumable with its config
-      (else Hydra would overwrite that directory's ``.hydra/`` before the trainer refused).
-    """
-    from omegaconf import OmegaConf
-
-    from safelane.resume import checkpoint_to_resume
-
-    seen: dict[str, int] = {}
-    for i, (cfg, run_dir) in enumerate(jobs):
-        if run_dir is None:
-            continue
-        if str(run_dir) in seen:
+def validate_path_names(cfg: Mapping[str, Any]) -> None:
+    """Values that become a directory name (``experiment_name``) are one plain name: letters,
+    digits, ``.``, ``_``, ``-``, not ``.`` or ``..``, at most ``MAX_NAME_LENGTH`` characters, so a
+    run directory stays inside its parent."""
+    for key in PATH_NAME_KEYS:
+        value = cfg.get(key)
+        if isinstance(value, str) and len(value) > MAX_NAME_LENGTH:
             raise ConfigError(
-                f"sweep jobs {seen[str(run_dir)]} and {i} would share the run directory "
-                f"{run_dir}: sweep experiment and seed, or give "
-                "'hydra.sweep.subdir=${hydra.job.num}'"
+                f"{key} is {len(value)} characters long: must be at most {MAX_NAME_LENGTH}"
             )
-        seen[str(run_dir)] = i
-        try:
-            checkpoint_to_resume(run_dir, OmegaConf.to_container(cfg, resolve=True), cfg.resume)
-        except RuntimeError as error:  # ResumeError, CheckpointError
-            raise ConfigError(str(error)) from None
+        if not isinstance(value, str) or not NAME.fullmatch(value) or value in (".", ".."):
+            raise ConfigError(
+                f"{key}={value!r} is not a plain name: must be letters, digits, '.', '_' or '-' "
+                "(it names the run directory)"
+            )

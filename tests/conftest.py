@@ -11,6 +11,11 @@ import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # one torch thread per test worker: two workers with torch's default threads on 2 cores
+    # slow each other ~10x (the subprocess runs set their own, conf/config.yaml threads=1)
+    torch.set_num_threads(1)
+
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

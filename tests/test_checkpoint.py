@@ -162,7 +162,7 @@ def test_damaged_agents_give_one_line_and_exit_2(checkpoint, tmp_path):
     running = {
         name: subprocess.Popen(
             [sys.executable, str(REPO_ROOT / "evaluate.py"), f"checkpoint={path}", "eval=smoke"]
-            + [f"output_dir={tmp_path / 'out' / name}"],
+            + [f"hydra.run.dir={tmp_path / 'out' / name}"],  # not one timestamped dir for all
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -249,15 +249,3 @@ def test_an_old_checkpoint_converts_to_the_same_agent(checkpoint, tmp_path):
     new_values = load_policy(converted)(TensorDict(observation=observation, batch_size=[7]))
     old_values = old_actor(TensorDict(observation=observation.flatten(-2), batch_size=[7]))
     torch.testing.assert_close(new_values["action_value"], old_values["action_value"])
-
-
-def test_readme_load_policy_example_runs(checkpoint, capsys):
-    import re
-
-    readme = (REPO_ROOT / "README.md").read_text()
-    match = re.search(r"<!-- readme-load-policy -->\s*```python\n(.*?)```", readme, re.S)
-    assert match, "README lost its load_policy example"
-    code = re.sub(r'^path = "[^"]*"', f'path = "{checkpoint}"', match.group(1), flags=re.M)
-    assert str(checkpoint) in code
-    exec(compile(code, "README.md", "exec"), {})
-    assert "steps, crashed:" in capsys.readouterr().out

@@ -1,5 +1,5 @@
 """The structure: the transforms are a standalone library, each name has one owner, and a new
-Q-network or shield is one module plus one config entry."""
+Q-network or shield is one module, one registration call and one config entry."""
 
 import ast
 import sys
@@ -12,10 +12,12 @@ from tensordict import TensorDictBase
 from torchrl.data import Categorical, Composite
 from torchrl.envs import Transform
 
+import safelane
 from safelane import metrics
 from safelane.cli import expand_sweep, preflight
+from safelane.resume import check_train_jobs
 from safelane.transforms import AdaptiveSafetyReward, EpisodeStatistics, SafetyFeatures
-from safelane.validation import OPEN_GROUPS, check_train_jobs, validate_train_config
+from safelane.validation import OPEN_GROUPS, validate_train_config
 
 PACKAGE = REPO_ROOT / "safelane"
 LIBRARY_IMPORTS = {"torch", "tensordict", "torchrl", "numpy"}
@@ -47,14 +49,127 @@ def test_the_import_check_catches_an_app_import(tmp_path):
     assert list(imported_modules(bad)) == ["safelane.validation", "hydra"]
 
 
-def test_private_torchrl_attributes_are_reached_in_one_module():
-    allowed = {PACKAGE / "torchrl_access.py"}
+#: The modules allowed to reach into private TorchRL and Hydra names, one per library.
+PRIVATE_ACCESS = {PACKAGE / "torchrl_access.py", PACKAGE / "hydra_access.py"}
+
+
+def private_names(path) -> list[str]:
+    """``line: name`` of each private name a module reaches outside SafeLane: an attribute
+    ``._x`` of anything but ``self``/``cls``, or an import from a library module or of a name
+    starting with ``_``."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Attribute) and node.attr.startswith("_"):
+            own = isinstance(node.value, ast.Name) and node.value.id in ("self", "cls")
+            if not own and not node.attr.startswith("__"):
+                found.append(f"{node.lineno}: .{node.attr}")
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            module = getattr(node, "module", None) or ""
+            names = [module] if module else [a.name for a in node.names]
+            names += [f"{module}.{a.name}" for a in node.names if module]
+            for name in names:
+                parts = name.split(".")
+                if parts[0] not in ("safelane", "__future__") and any(
+                    p.startswith("_") and not p.startswith("__") for p in parts
+                ):
+                    found.append(f"{node.lineno}: {name}")
+    return found
+
+
+def test_private_torchrl_and_hydra_names_are_reached_in_one_module_each():
     for path in sorted(PACKAGE.rglob("*.py")):
-        if path in allowed or "sim" in path.relative_to(PACKAGE).parts:
+        if path in PRIVATE_ACCESS or "sim" in path.relative_to(PACKAGE).parts:
             continue  # safelane/sim subclasses highway-env's own classes
+        assert not private_names(path), f"{path.relative_to(REPO_ROOT)}: {private_names(path)}"
+    for path in PRIVATE_ACCESS:
+        assert private_names(path), f"{path.name} reaches no private name: fold it back"
+
+
+def test_the_private_name_check_catches_each_kind(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text(
+        "from hydra._internal.utils import x\nimport torchrl._utils\n"
+        "from torchrl.envs import _private\nenv._env = 1\nself._ok = 2\n"
+    )
+    assert [line.split(": ")[1] for line in private_names(bad)] == [
+        "hydra._internal.utils",
+        "hydra._internal.utils.x",
+        "torchrl._utils",
+        "torchrl.envs._private",
+        "._env",
+    ]
+
+
+def import_graph() -> dict[str, set[str]]:
+    """SafeLane's modules and the SafeLane modules each imports, anywhere in it (top level or in
+    a function: a cycle through a deferred import is still a cycle)."""
+    modules = {}
+    for path in PACKAGE.rglob("*.py"):
+        parts = list(path.relative_to(REPO_ROOT).with_suffix("").parts)
+        modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = {}
+    for name, path in modules.items():
+        deps = set()
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Attribute) and node.attr in ("_env", "_carrier"):
-                pytest.fail(f"{path.relative_to(REPO_ROOT)}:{node.lineno} reads .{node.attr}")
+            targets = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                # ``from pkg import sub`` imports the submodule; ``from pkg import name``, pkg
+                targets = [
+                    f"{node.module}.{a.name}"
+                    if f"{node.module}.{a.name}" in modules
+                    else node.module
+                    for a in node.names
+                ]
+            for target in targets:
+                while target and target not in modules:
+                    target = target.rpartition(".")[0]
+                if target and target != name:
+                    deps.add(target)
+        graph[name] = deps
+    return graph
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan's algorithm)."""
+    index, low, stack, on_stack, cycles = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                cycles.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return cycles
+
+
+def test_no_import_cycles_outside_the_simulation():
+    cycles = [c for c in import_cycles(import_graph()) if not all(".sim" in m for m in c)]
+    assert not cycles, f"import cycles: {cycles}"
+
+
+def test_the_cycle_check_finds_a_cycle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert import_cycles(graph) == [["a", "b", "c"]]
 
 
 def test_transforms_check_their_own_arguments():
@@ -170,14 +285,31 @@ class NeverLeft(Transform):
         return observation_spec
 
 
-def test_a_new_network_and_a_shield_plug_in_by_config(compose_config):
+@pytest.fixture
+def registered():
+    """LinearQNetwork and NeverLeft registered, as a user's own classes are (and no longer after)."""
+    from safelane.registry import NETWORKS, SHIELDS
+
+    names = safelane.register_network(LinearQNetwork), safelane.register_shield(NeverLeft)
+    yield names
+    NETWORKS.unregister(names[0])
+    SHIELDS.unregister(names[1])
+
+
+def test_a_new_network_and_a_shield_plug_in_by_config(compose_config, registered):
     from safelane.trainer import make_parts
+    from safelane.validation import ConfigError
 
     cfg = compose_config("experiment=smoke", "agent.eps_start=1.0")
     OmegaConf.set_struct(cfg, False)
     cfg.agent.network = {"_target_": "test_structure.LinearQNetwork", "bias": False}
     cfg.shield = {"_target_": "test_structure.NeverLeft"}
+    assert registered == ("test_structure.LinearQNetwork", "test_structure.NeverLeft")
     validate_train_config(cfg)
+    cfg.agent.network._target_ = "test_structure.torch.nn.Identity"  # importable, not registered
+    with pytest.raises(ConfigError, match="is not a registered agent.network class"):
+        validate_train_config(cfg)
+    cfg.agent.network._target_ = "test_structure.LinearQNetwork"
     parts = make_parts(cfg)
     assert isinstance(parts.actor.module[0].module, LinearQNetwork)
     rollout = parts.env.rollout(30, parts.policy)  # epsilon 1: uniformly random among allowed

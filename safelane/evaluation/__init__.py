@@ -1,7 +1,7 @@
 """Evaluation of trained agents on unseen traffic with reward-independent safety metrics.
 
 - :mod:`safelane.evaluation.config`: config checks, evaluation seeds and their disjointness from
-  training seeds (no torch import: fast errors);
+  training seeds;
 - :mod:`safelane.evaluation.groups`: which runs are one agent (config minus seed), group names;
 - :mod:`safelane.evaluation.runner`: loads checkpoints, drives every agent over the named
   scenarios and the grid;
@@ -16,7 +16,13 @@
 ``python evaluate.py`` is the entry point.
 """
 
-from safelane.evaluation.config import EvaluationError, validate_config
+import shutil
+import tempfile
+from pathlib import Path
+
+from safelane.evaluation.config import EvaluationError, check_output_dir, validate_config
+from safelane.evaluation.report import write_reports
+from safelane.evaluation.runner import evaluate_agents, load_agents, load_peers, rule_agents
 
 __all__ = ["EvaluationError", "evaluate", "validate_config"]
 
@@ -25,18 +31,12 @@ def evaluate(cfg, output_dir) -> str:
     """Loads the agents of ``cfg``, evaluates them over the scenarios and the grid and writes the
     reports (and ``video=N`` videos) into ``output_dir``; returns what ``evaluate.py`` prints:
     the headline scenario's table, then the grid's agents x metrics table."""
-    import shutil
-    import tempfile
-    from pathlib import Path
-
-    from safelane.evaluation.report import write_reports
-    from safelane.evaluation.runner import evaluate_agents, load_agents, load_peers, rule_agents
-
     validate_config(cfg)
+    check_output_dir(output_dir, hydra_ok=True)  # evaluate.py checked it before Hydra wrote .hydra/
     agents = []
     if cfg.get("checkpoint") is not None or cfg.get("sweep_dir") is not None:
         agents = load_agents(cfg.get("checkpoint"), cfg.get("sweep_dir"))
-    agents += load_peers(cfg.get("peers") or [])
+    agents += load_peers(cfg.get("peers") or [], trusted=cfg.get("peers_trusted") is True)
     if cfg.get("include_rule_based"):
         policies = cfg["eval"].get("rule_policies") or []
         overrides, shield = cfg["eval"].get("env_overrides"), cfg.get("rule_shield")

@@ -3,10 +3,20 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 from collections.abc import Iterable, Mapping
+from pathlib import Path
 from typing import Any
 
+import yaml
+
+from safelane.env import ENV_IDS
+from safelane.evaluation.errors import EvaluationError
+from safelane.evaluation.peers import validate_peers
 from safelane.evaluation.policies import RULE_POLICY_CLASSES
+from safelane.registry import SHIELDS
+from safelane.transforms import SafetyFeatures
+from safelane.validation import arguments, feature_settings
 
 GRID = "grid"  # the ``scenario`` column of a density x lanes grid cell's episodes
 
@@ -23,20 +33,79 @@ SCENARIO_KEYS = (
 )
 
 
-class EvaluationError(ValueError):
-    """Bad evaluation input; the message is one line naming the key, value or problem."""
+#: The plots an evaluation writes beside ``report.md`` and ``episodes.csv``.
+PLOTS = (
+    "learning_curves.png",
+    "collision_vs_density.png",
+    "ttc_vs_density.png",
+    "training_blocks.png",
+)
+#: What marks a training run's directory (train.py): its checkpoints, scalar logs, Hydra log.
+TRAINING_ENTRIES = ("checkpoints", "logs", "train.log")
+#: What an evaluation writes into its output directory (besides Hydra's ``.hydra/`` and log).
+REPORT_ENTRIES = ("report.md", "episodes.csv", "videos", *PLOTS)
 
 
-def _ints(name: str, values: Any) -> list[int]:
+def _hydra_job_name(folder: Path) -> str | None:
+    """The job name (``train``, ``evaluate``...) in ``folder/.hydra/hydra.yaml``, if readable."""
     try:
-        return [int(v) for v in values]
-    except (TypeError, ValueError):
-        raise EvaluationError(f"{name}={values!r} must be a list of integers") from None
+        hydra = yaml.safe_load((folder / ".hydra" / "hydra.yaml").read_text())["hydra"]
+        return str(hydra["job"]["name"])
+    except Exception:  # missing, unreadable or not Hydra's layout: unknown
+        return None
+
+
+def _is_training_log(path: Path) -> bool:
+    """Whether ``episodes.csv`` is a training run's (``episode``, ``frame``...), not an
+    evaluation's (``group``, ``eval_seed``...): its header decides."""
+    try:
+        with path.open(encoding="utf-8", errors="replace") as file:
+            header = file.readline().strip().split(",")
+    except OSError:
+        return False
+    return "frame" in header and "eval_seed" not in header
+
+
+def check_output_dir(folder: str | Path, key: str = "output_dir", hydra_ok: bool = False) -> None:
+    """Refuses an output directory holding a training run (``checkpoints/``, ``logs/``,
+    ``train.log``, a training ``episodes.csv``, a train.py job's ``.hydra/``) or another
+    evaluation's report (``report.md``, an evaluation's ``episodes.csv``, plots, ``videos/``): the
+    evaluation would overwrite or mix with their files. ``hydra_ok``: ``.hydra/`` is the current
+    job's own, already written. A missing or empty folder, or one of unrelated files, is fine."""
+    folder = Path(folder)
+    if not folder.exists():
+        return
+    if not folder.is_dir():
+        raise EvaluationError(f"{key}={folder} is not a directory")
+    entries = {p.name for p in folder.iterdir()}
+    hydra = ".hydra" in entries and not hydra_ok
+    job = _hydra_job_name(folder) if hydra else None
+    training = sorted(entries & set(TRAINING_ENTRIES))
+    if "episodes.csv" in entries and _is_training_log(folder / "episodes.csv"):
+        training.append("episodes.csv")
+    if training or job == "train":
+        held = [*training, *([".hydra"] if hydra else [])]
+        what = f"a training run ({', '.join(held)})"
+    elif entries & set(REPORT_ENTRIES):
+        what = f"another evaluation's report ({', '.join(sorted(entries & set(REPORT_ENTRIES)))})"
+    else:  # e.g. the .hydra/ of an evaluation that wrote no report: Hydra rewrites only that
+        return
+    raise EvaluationError(
+        f"{key}={folder} holds {what}: the evaluation would overwrite or mix with its files; "
+        "give a new or empty directory"
+    )
 
 
 def _positive_int(name: str, value: Any) -> int:
     if not isinstance(value, int) or isinstance(value, bool) or value < 1:
         raise EvaluationError(f"{name}={value!r} must be a positive integer")
+    return value
+
+
+def _count(name: str, value: Any) -> int:
+    """An integer >= 0 (a seed, a count that may be zero); not a bool, a float or a string."""
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise EvaluationError(f"{name}={value!r} must be an integer >= 0")
     return value
 
 
@@ -49,8 +118,6 @@ def _number(name: str, value: Any, ok, allowed: str) -> float:
 def validate_scenarios(grid: Mapping[str, Any]) -> None:
     """``eval.scenarios``: each fixes every key of :data:`SCENARIO_KEYS`, with valid values;
     ``eval.headline`` names one of them (or is null)."""
-    from safelane.env import ENV_IDS
-
     scenarios = grid.get("scenarios") or {}
     if not isinstance(scenarios, Mapping):
         raise EvaluationError(f"eval.scenarios={scenarios!r} must map scenario names to env keys")
@@ -91,6 +158,8 @@ def validate_scenarios(grid: Mapping[str, Any]) -> None:
             )
     if scenarios:
         _positive_int("eval.episodes_per_scenario", grid.get("episodes_per_scenario"))
+    elif grid.get("episodes_per_scenario") is not None:  # unused without scenarios, but a count
+        _count("eval.episodes_per_scenario", grid.get("episodes_per_scenario"))
     headline = grid.get("headline")
     if headline is not None and headline not in scenarios:
         raise EvaluationError(
@@ -100,9 +169,6 @@ def validate_scenarios(grid: Mapping[str, Any]) -> None:
 
 def validate_features(grid: Mapping[str, Any]) -> None:
     """``eval.features``: SafetyFeatures settings (as in ``env.features``) for every agent's metrics."""
-    from safelane.transforms import SafetyFeatures
-    from safelane.validation import feature_settings
-
     features = grid.get("features") or {}
     allowed = feature_settings()
     for key in features:
@@ -118,10 +184,11 @@ def validate_features(grid: Mapping[str, Any]) -> None:
 
 def validate_config(cfg: Mapping[str, Any]) -> None:
     """Raises :class:`EvaluationError` for a config that cannot give an evaluation."""
-    from safelane.evaluation.peers import validate_peers
-
     checkpoint, sweep_dir = cfg.get("checkpoint"), cfg.get("sweep_dir")
     peers = validate_peers(cfg.get("peers"))
+    trusted = cfg.get("peers_trusted", False)
+    if not isinstance(trusted, bool):
+        raise EvaluationError(f"peers_trusted={trusted!r} must be true or false")
     if checkpoint is None and sweep_dir is None and not peers:
         raise EvaluationError(
             "give checkpoint=<path to checkpoint_<frames>.pt> or sweep_dir=<training sweep dir> "
@@ -137,17 +204,18 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
     densities = list(grid.get("densities") or [])
     if not densities:
         raise EvaluationError("eval.densities is empty: the evaluation grid has no cell")
-    for density in densities:
-        if not isinstance(density, (int, float)) or isinstance(density, bool) or density <= 0:
-            raise EvaluationError(f"eval.densities: {density!r} is not a positive number")
-    lanes = _ints("eval.lanes", grid.get("lanes") or [])
+    for i, density in enumerate(densities):
+        _number(f"eval.densities[{i}]", density, lambda v: 0 < v < math.inf, "a positive number")
+    lanes = list(grid.get("lanes") or [])
     if not lanes:
         raise EvaluationError("eval.lanes is empty: the evaluation grid has no cell")
-    if any(n < 1 for n in lanes):
-        raise EvaluationError(f"eval.lanes={lanes} must hold positive lane counts")
+    for n in lanes:
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+            raise EvaluationError(f"eval.lanes={lanes} must hold positive integer lane counts")
     validate_scenarios(grid)
     validate_features(grid)
-    _ints("eval.seed_base", [grid.get("seed_base")])
+    _count("eval.seed_base", grid.get("seed_base"))
+    _positive_int("eval.max_steps", grid.get("max_steps"))
     for policy in grid.get("rule_policies") or []:
         if policy not in RULE_POLICY_CLASSES:
             raise EvaluationError(
@@ -155,10 +223,11 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
             )
     validate_rule_shield(cfg)
     report = grid["report"]
-    if not 0 < float(report["confidence"]) < 1:
-        raise EvaluationError(f"eval.report.confidence={report['confidence']} must be in (0, 1)")
-    if int(report["block_episodes"]) < 1:
-        raise EvaluationError(f"eval.report.block_episodes={report['block_episodes']} must be >= 1")
+    _number("eval.report.confidence", report.get("confidence"), lambda v: 0 < v < 1, "in (0, 1)")
+    _positive_int("eval.report.bootstrap_resamples", report.get("bootstrap_resamples"))
+    _count("eval.report.bootstrap_seed", report.get("bootstrap_seed"))
+    _positive_int("eval.report.block_episodes", report.get("block_episodes"))
+    _positive_int("eval.report.curve_bins", report.get("curve_bins"))
     _number(
         "eval.report.infeasible_above",
         report.get("infeasible_above"),
@@ -195,10 +264,21 @@ def validate_video(cfg: Mapping[str, Any]) -> None:
 
 
 def validate_rule_shield(cfg: Mapping[str, Any]) -> None:
-    """``shield@rule_shield=<name>`` needs a rule baseline that acts through the env's actions."""
+    """``shield@rule_shield=<name>``: a registered shield (:mod:`safelane.registry`) with its own
+    arguments, and a rule baseline that acts through the env's actions."""
     shield = cfg.get("rule_shield") or {}
-    if not shield.get("_target_"):
+    if not shield:
         return
+    try:
+        shield_class, settings = SHIELDS.resolve(shield)
+    except ValueError as error:
+        raise EvaluationError(f"rule_shield.{error}") from None
+    allowed = arguments(shield_class, exclude=("lanes_count", "num_actions"))
+    unknown = sorted(set(settings) - set(allowed))
+    if unknown:
+        raise EvaluationError(
+            f"rule_shield.{unknown[0]} is not a known setting: must be one of {allowed}"
+        )
     policies = list(cfg["eval"].get("rule_policies") or []) if cfg.get("include_rule_based") else []
     maskable = [p for p in policies if not getattr(RULE_POLICY_CLASSES[p], "drives_itself", False)]
     if not maskable:

@@ -11,17 +11,35 @@ Kinematics, on the evaluation env's simulator) and takes ``model.predict(obs, de
 
 stable-baselines3 is an optional dependency (``pip install -e ".[peers]"``): it is imported only
 when a peer is evaluated.
+
+A ``model.zip`` is untrusted input: SB3's ``DQN.load`` unpickles (cloudpickle) the objects its
+``data`` JSON holds (the policy class, the spaces, schedules...), so a crafted file runs code.
+:func:`load_model` unpickles nothing unless ``peers_trusted=true``: it reads the zip itself,
+rebuilds every pickled entry it knows from ``peer.json`` and the recipe (:data:`REBUILT`),
+refuses a file with any other pickled entry, loads the ``.pth`` weights with
+``torch.load(weights_only=True)`` and hands SB3 a copy of the model holding neither.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import io
 import json
+import warnings
+import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from safelane.evaluation.config import EvaluationError
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers the envs)
+import torch
+from highway_env.envs.common.observation import observation_factory
+
+from safelane.env import ENV_IDS
+from safelane.evaluation.errors import EvaluationError
+from safelane.evaluation.policies import one_hot_action
+from safelane.torchrl_access import gym_env
 
 PEER_FILE = "peer.json"  # written by benchmarks/peer_sb3.py beside model.zip
 MODEL_FILE = "model.zip"
@@ -70,9 +88,15 @@ def read_peer(path: str | Path) -> tuple[Path, dict]:
         meta = json.loads(meta_path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
         raise EvaluationError(f"peer {path}: unreadable {meta_path}: {error}") from None
+    if not isinstance(meta, dict):
+        raise EvaluationError(f"peer {path}: {meta_path} is not a JSON object")
     missing = [k for k in ("peer", "seed", "env", "reward", "observation") if k not in meta]
     if missing:
         raise EvaluationError(f"peer {path}: {meta_path} lacks {missing}")
+    if not isinstance(meta["seed"], int) or not isinstance(meta["observation"], dict):
+        raise EvaluationError(
+            f"peer {path}: {meta_path} must give an integer seed and an observation config"
+        )
     return model, meta
 
 
@@ -87,16 +111,164 @@ def peer_group(meta: Mapping[str, Any]) -> str:
     return f"{name} [{', '.join(extra)}]" if extra else name
 
 
-def load_model(model: Path):
-    """The SB3 model on the CPU (``DQN.load``)."""
+#: The entries of an SB3 DQN's ``data`` JSON that stable-baselines3 pickles (``":serialized:"``)
+#: and that the safe load rebuilds instead of unpickling them (:func:`rebuilt_objects`).
+REBUILT = (
+    "policy_class",
+    "observation_space",
+    "action_space",
+    "lr_schedule",
+    "exploration_schedule",
+    "train_freq",
+    "replay_buffer_class",
+    "_last_obs",
+    "_last_original_obs",
+    "_last_episode_starts",
+    "ep_info_buffer",
+    "ep_success_buffer",
+)
+SERIALIZED = ":serialized:"  # SB3's marker of a cloudpickled entry in ``data``
+TRUST_HINT = "pass peers_trusted=true only for files you trust"
+
+
+def _pickled(value: Any) -> bool:
+    return isinstance(value, dict) and SERIALIZED in value
+
+
+def _nested_pickled(value: Any) -> bool:
+    if isinstance(value, dict):
+        return _pickled(value) or any(_nested_pickled(v) for v in value.values())
+    if isinstance(value, list):
+        return any(_nested_pickled(v) for v in value)
+    return False
+
+
+def read_model_zip(model: Path) -> tuple[dict, dict[str, Any]]:
+    """The model's ``data`` JSON (parsed, nothing unpickled) and its ``.pth`` entries, each loaded
+    with ``torch.load(weights_only=True)``; :class:`EvaluationError` for a file that is not such a
+    zip, or whose ``data`` holds a pickled object :data:`REBUILT` does not cover."""
     try:
+        archive = zipfile.ZipFile(io.BytesIO(model.read_bytes()))
+        names = archive.namelist()
+        if len(names) != len(set(names)):
+            raise EvaluationError(f"peer {model}: the zip holds an entry twice")
+        if "data" not in names:
+            raise EvaluationError(f"peer {model}: not an SB3 model (no 'data' entry in the zip)")
+        data = json.loads(archive.read("data").decode())
+        if not isinstance(data, dict):
+            raise EvaluationError(f"peer {model}: its 'data' entry is not a JSON object")
+        pickled = sorted(k for k, v in data.items() if _pickled(v) and k not in REBUILT)
+        pickled += sorted(k for k, v in data.items() if not _pickled(v) and _nested_pickled(v))
+        if pickled:
+            raise EvaluationError(
+                f"peer {model}: {model.name} holds pickled Python objects ({', '.join(pickled)}) "
+                f"that would run code when loaded and cannot be rebuilt safely; {TRUST_HINT}"
+            )
+        weights = {}
+        for name in (n for n in names if n.endswith(".pth")):
+            try:
+                weights[name] = torch.load(
+                    io.BytesIO(archive.read(name)), map_location="cpu", weights_only=True
+                )
+            except Exception as error:  # torch's weights-only unpickler refused it, or corrupt
+                reason = (str(error).strip().splitlines() or [type(error).__name__])[0]
+                raise EvaluationError(
+                    f"peer {model}: {name} is not plain tensors (torch.load(weights_only=True): "
+                    f"{reason}); {TRUST_HINT}"
+                ) from None
+    except EvaluationError:
+        raise
+    except Exception as error:  # not a zip, a broken entry, not JSON: zipfile raises many kinds
+        reason = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        raise EvaluationError(f"peer {model}: cannot read the SB3 model: {reason}") from None
+    return data, weights
+
+
+def rebuilt_objects(model: Path, meta: Mapping[str, Any], data: Mapping[str, Any]) -> dict:
+    """``custom_objects`` for ``DQN.load``: every entry of :data:`REBUILT` (the spaces from a stock
+    env made with ``peer.json``'s observation and action config, the recipe's policy class, the
+    training-time state as None: SB3 rebuilds the schedules and the replay buffer itself), and
+    ``env``/``device``/``policy``, which ``load`` would otherwise take from the file."""
+    from stable_baselines3.dqn.policies import DQNPolicy  # optional: the peers extra
+
+    env_id = meta.get("env_id", "highway-fast-v0")
+    if env_id not in ENV_IDS:
+        raise EvaluationError(f"peer {model}: env_id={env_id!r} must be one of {list(ENV_IDS)}")
+    config = {"observation": meta["observation"], "action": meta.get("action", {})}
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            env = gym.make(env_id, config=config)
+    except Exception as error:  # highway-env's config checks: many kinds
+        raise EvaluationError(
+            f"peer {model}: peer.json's observation/action config does not build {env_id}: {error}"
+        ) from None
+    observation_space, action_space = env.observation_space, env.action_space
+    env.close()
+    stored = data.get("observation_space")  # SB3 writes the shape beside the pickle, readable
+    shape = stored.get("_shape") if isinstance(stored, dict) else None
+    if isinstance(shape, list) and shape != list(observation_space.shape):
+        raise EvaluationError(
+            f"peer {model}: the model's observation shape {shape!r} does not match peer.json's "
+            f"observation config's {list(observation_space.shape)}"
+        )
+    stored = data.get("action_space")
+    actions = stored.get("n") if isinstance(stored, dict) else None  # str(n), as SB3 writes it
+    if actions is not None and str(actions) != str(int(action_space.n)):
+        raise EvaluationError(
+            f"peer {model}: the model's {actions!r} actions do not match peer.json's action "
+            f"config's {action_space.n}"
+        )
+    recipe = meta.get("recipe")
+    train_freq = recipe.get("train_freq", 1) if isinstance(recipe, dict) else 1
+    rebuilt = dict.fromkeys(REBUILT)
+    rebuilt.update(
+        policy_class=DQNPolicy,  # the recipe's "MlpPolicy"
+        observation_space=observation_space,
+        action_space=action_space,
+        train_freq=train_freq if isinstance(train_freq, int) and train_freq > 0 else 1,
+        env=None,
+        device=torch.device("cpu"),
+        policy=None,
+    )
+    return rebuilt
+
+
+def load_model(model: Path, meta: Mapping[str, Any] | None = None, trusted: bool = False):
+    """The SB3 model on the CPU. ``trusted``: SB3's own ``DQN.load`` (it unpickles what the file
+    holds). Otherwise nothing is unpickled: :func:`read_model_zip` checks the file, SB3 loads a
+    copy whose pickled entries are emptied and replaced by :func:`rebuilt_objects` and whose
+    weights are the ones ``torch.load(weights_only=True)`` read, saved again."""
+    try:  # optional: the peers extra
         from stable_baselines3 import DQN
     except ImportError:
         raise EvaluationError(f"peer {model} needs stable-baselines3: {INSTALL_HINT}") from None
+    model = Path(model)
+    if trusted:
+        try:
+            return DQN.load(str(model), device="cpu")
+        except Exception as error:  # a corrupt or foreign zip: SB3 raises many kinds
+            reason = (str(error).strip().splitlines() or [type(error).__name__])[0]
+            raise EvaluationError(f"peer {model}: cannot load the SB3 model: {reason}") from None
+    if meta is None:
+        raise EvaluationError(f"peer {model}: a safe load needs its {PEER_FILE}")
+    data, weights = read_model_zip(model)
+    custom_objects = rebuilt_objects(model, meta, data)
+    clean = io.BytesIO()
+    with zipfile.ZipFile(clean, "w") as archive:
+        archive.writestr(
+            "data", json.dumps({k: None if _pickled(v) else v for k, v in data.items()})
+        )
+        for name, value in weights.items():
+            buffer = io.BytesIO()
+            torch.save(value, buffer)
+            archive.writestr(name, buffer.getvalue())
+    clean.seek(0)
     try:
-        return DQN.load(str(model), device="cpu")
-    except Exception as error:  # a corrupt or foreign zip: SB3 raises many kinds
-        raise EvaluationError(f"peer {model}: cannot load the SB3 model: {error}") from None
+        return DQN.load(clean, device="cpu", custom_objects=custom_objects)
+    except Exception as error:  # weights that do not fit the recipe's network, missing entries...
+        reason = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        raise EvaluationError(f"peer {model}: cannot load the SB3 model: {reason}") from None
 
 
 class PeerPolicy:
@@ -107,11 +279,6 @@ class PeerPolicy:
     and draws no random number: the episode is the one every agent meets."""
 
     def __init__(self, env, model, observation: Mapping[str, Any], name: str = "peer"):
-        from highway_env.envs.common.observation import observation_factory
-
-        from safelane.evaluation.policies import one_hot_action
-        from safelane.torchrl_access import gym_env
-
         self.highway = gym_env(env).unwrapped
         self.config = dict(observation)
         self.factory = observation_factory

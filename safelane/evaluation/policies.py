@@ -11,9 +11,12 @@ over a rule that acts through the env's actions (``shield@rule_shield=ttc`` in `
 from __future__ import annotations
 
 import torch
+from highway_env.vehicle.behavior import IDMVehicle
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
+from safelane.sim import FastHighwayEnv, FastHighwayEnvFast
+from safelane.sim.vehicles import FAST_VEHICLE_CLASSES
 from safelane.torchrl_access import gym_env
 
 LANE_LEFT, KEEP_LANE, LANE_RIGHT = 0, 1, 2
@@ -43,8 +46,6 @@ class MobilPolicy:
     (``rule_mobil``). The speed is held by highway-env's controller, as for the agents."""
 
     def __init__(self, env: EnvBase):
-        from highway_env.vehicle.behavior import IDMVehicle
-
         self.env = env
         self.idm_class = IDMVehicle
         self.actions = {i: one_hot_action(env, i) for i in (LANE_LEFT, KEEP_LANE, LANE_RIGHT)}
@@ -76,11 +77,6 @@ def idm_vehicle_class(highway) -> type:
     """The class highway-env's IDM traffic has in ``highway``: ``IDMVehicle``, or, in SafeLane's
     fast simulation, the accelerated subclass the fast env swaps in for it
     (:data:`safelane.sim.vehicles.FAST_VEHICLE_CLASSES`)."""
-    from highway_env.vehicle.behavior import IDMVehicle
-
-    from safelane.sim import FastHighwayEnv, FastHighwayEnvFast
-    from safelane.sim.vehicles import FAST_VEHICLE_CLASSES
-
     if isinstance(highway, (FastHighwayEnv, FastHighwayEnvFast)):
         return FAST_VEHICLE_CLASSES.get(IDMVehicle, IDMVehicle)
     return IDMVehicle
@@ -112,8 +108,6 @@ class IdmMobilPolicy:
 
     def take_over(self) -> None:
         """Replace the env's ego by an IDM vehicle, once per episode."""
-        from highway_env.vehicle.behavior import IDMVehicle
-
         highway = gym_env(self.env).unwrapped
         ego = highway.vehicle
         if ego is None or type(ego) is self.idm_class:

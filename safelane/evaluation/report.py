@@ -14,28 +14,39 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 import numpy as np
 import pandas as pd
 
 from safelane import metrics as episode
-from safelane.evaluation.config import GRID
+from safelane.evaluation.config import GRID, PLOTS
 from safelane.evaluation.metrics import bootstrap_interval, nanmean, wilson_interval
 from safelane.metrics import EpisodeMetric
 
 REFERENCE = "rule_idm_mobil"  # the reference driver: highway-env's IDM + MOBIL drives the ego
 
-PLOTS = (
-    "learning_curves.png",
-    "collision_vs_density.png",
-    "ttc_vs_density.png",
-    "training_blocks.png",
-)
+# -- markdown --------------------------------------------------------------------------------------
+#: Line breaks (as ``str.splitlines`` counts them): in a table cell, each would end the row.
+_LINE_BREAK = re.compile(r"\r\n|[\n\r\v\f\x1c\x1d\x1e\x85\u2028\u2029]")
+
+
+def md_cell(value: Any) -> str:
+    """A markdown table cell's text: ``\\`` and ``|`` escaped and line breaks written ``<br>``,
+    so no name (an experiment name, a group, a checkpoint path) can split the cell or the row."""
+    text = str(value).replace("\\", "\\\\").replace("|", "\\|")
+    return _LINE_BREAK.sub("<br>", text)
+
+
+def md_row(cells: Sequence[Any]) -> str:
+    """One markdown table row (the header's too): every table's cells are escaped here."""
+    return "| " + " | ".join(md_cell(cell) for cell in cells) + " |"
 
 
 # -- numbers ---------------------------------------------------------------------------------------
@@ -152,7 +163,7 @@ def summary_table(
         *(h.format(pct=pct) for h in COLLISION_HEADER),
         *(m.label for m in metrics if m.name != episode.COLLISION),
     ]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = [md_row(header), "|" + "---|" * len(header)]
     for group in group_order(episodes):
         rows = episodes[episodes["group"] == group]
         cells = [group, n_seeds(rows), str(len(rows)), resampling_unit(rows)]
@@ -160,7 +171,7 @@ def summary_table(
         for metric in metrics:
             if metric.name != episode.COLLISION:
                 cells.append(fmt(*mean_interval(rows, metric.name, report_cfg)))
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(md_row(cells))
     return "\n".join(lines)
 
 
@@ -176,7 +187,7 @@ def headline_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> str
         "mean speed [m/s]",
         "native return",
     ]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = [md_row(header), "|" + "---|" * len(header)]
     for group in group_order(episodes):
         rows = episodes[episodes["group"] == group]
         cells = [group, n_seeds(rows), str(len(rows)), *collision_cells(rows, report_cfg)]
@@ -184,7 +195,7 @@ def headline_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> str
             fmt(*mean_interval(rows, m, report_cfg))
             for m in (episode.MEAN_SPEED, episode.ENV_RETURN)
         ]
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(md_row(cells))
     return "\n".join(lines)
 
 
@@ -208,7 +219,7 @@ def cells_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> tuple[
     groups = group_order(episodes)
     reference = [g for g in groups if g.startswith(REFERENCE)]
     header = ["cell", *groups, f"flag ({REFERENCE} collision rate > {threshold:g})"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = [md_row(header), "|" + "---|" * len(header)]
     flagged = []
     keys = episodes[["scenario", "density", "lanes"]].drop_duplicates()
     scenarios = list(dict.fromkeys(keys["scenario"]))  # in evaluation order: the headline first
@@ -237,7 +248,7 @@ def cells_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> tuple[
                 cells.append(f"**infeasible for the reference driver** ({rate:.2f})")
             else:
                 cells.append("")
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(md_row(cells))
     return "\n".join(lines), flagged
 
 
@@ -246,7 +257,7 @@ def collision_by_density_table(episodes: pd.DataFrame, confidence: float) -> str
     episodes = episodes[episodes["scenario"] == GRID]
     groups = group_order(episodes)
     header = ["density (vehicles)", *groups]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = [md_row(header), "|" + "---|" * len(header)]
     for density in sorted(episodes["density"].unique()):
         at = episodes[episodes["density"] == density]
         vehicles = "/".join(str(v) for v in sorted(at["vehicles"].unique()))
@@ -254,7 +265,7 @@ def collision_by_density_table(episodes: pd.DataFrame, confidence: float) -> str
         for group in groups:
             rows = at[at["group"] == group]
             cells.append(fmt(*collision_interval(rows, confidence)) if len(rows) else "n/a")
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(md_row(cells))
     return "\n".join(lines)
 
 
@@ -333,7 +344,7 @@ def block_table(logs: Mapping[str, list[pd.DataFrame]], block: int) -> tuple[str
     header = ["training episodes"]
     for group in groups:
         header += [f"{group} shaped†", f"{group} native"]
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines = [md_row(header), "|" + "---|" * len(header)]
     for b in sorted(frame["block"].unique()):
         cells = [f"{b * block + 1}-{(b + 1) * block}"]
         for group in groups:
@@ -343,15 +354,13 @@ def block_table(logs: Mapping[str, list[pd.DataFrame]], block: int) -> tuple[str
                 cells += [fmt(row["shaped"]) + seeds, fmt(row["native"]) + seeds]
             else:
                 cells += ["n/a", "n/a"]
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append(md_row(cells))
     return "\n".join(lines), table.reset_index()
 
 
 # -- plots -----------------------------------------------------------------------------------------
 def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
+    matplotlib.use("Agg")  # headless; chosen before pyplot is imported (so, here)
     import matplotlib.pyplot as plt
 
     return plt

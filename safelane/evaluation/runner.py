@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from joblib import Parallel, delayed
 
 from safelane import metrics as episode
 from safelane.checkpoint import AgentFile, CheckpointManager, load_agent
@@ -29,6 +30,7 @@ from safelane.evaluation.config import (
     evaluation_seeds,
 )
 from safelane.evaluation.groups import agent_settings, distinct_names, settings_key
+from safelane.evaluation.peers import PeerPolicy, load_model, peer_group, read_peer
 from safelane.evaluation.policies import RULE_POLICY_CLASSES, ShieldedRulePolicy
 from safelane.evaluation.video import make_video_env, video_name
 from safelane.policy import build_actor
@@ -147,11 +149,11 @@ def load_agents(checkpoint: str | None, sweep_dir: str | None) -> list[Agent]:
     return sorted(agents, key=lambda a: (a.group, a.training_seed, str(a.checkpoint)))
 
 
-def load_peers(paths: Sequence[str]) -> list[Agent]:
+def load_peers(paths: Sequence[str], trusted: bool = False) -> list[Agent]:
     """The peers of ``peers=[...]`` (:mod:`~.peers`: SB3 models written by
-    ``benchmarks/peer_sb3.py``); two with the same group and training seed are refused."""
-    from safelane.evaluation.peers import load_model, peer_group, read_peer
-
+    ``benchmarks/peer_sb3.py``); two with the same group and training seed are refused.
+    ``trusted`` (``peers_trusted=true``): SB3's own loader, which unpickles the files' objects;
+    otherwise nothing is unpickled (:func:`~.peers.load_model`)."""
     agents, seen = [], {}
     for path in paths:
         model_path, meta = read_peer(path)
@@ -168,7 +170,7 @@ def load_peers(paths: Sequence[str]) -> list[Agent]:
                 training_seed=seed,
                 config=meta,
                 checkpoint=model_path,
-                peer=load_model(model_path),
+                peer=load_model(model_path, meta, trusted=trusted),
             )
         )
     return sorted(agents, key=lambda a: (a.group, a.training_seed, str(a.checkpoint)))
@@ -281,8 +283,6 @@ def build_policy(agent: Agent, env):
         mask_key = action_mask_key(env)
         return rule if mask_key is None else ShieldedRulePolicy(rule, mask_key)
     if agent.peer is not None:
-        from safelane.evaluation.peers import PeerPolicy
-
         return PeerPolicy(env, agent.peer, agent.config["observation"], name=agent.name)
     state = agent.state
     shape, num_actions = observation_shape(env), int(env.action_spec.shape[-1])
@@ -347,8 +347,6 @@ def evaluate_agents(
             per_agent.append(evaluate_agent(cfg, agent, video_dir))
             log(f"evaluated {agent.name}: {len(per_agent[-1])} episodes")
     else:
-        from joblib import Parallel, delayed
-
         run = Parallel(n_jobs=workers, backend="loky", return_as="generator")
         per_agent = []
         for agent, rows in zip(

@@ -17,6 +17,7 @@ from typing import Any
 
 import gymnasium as gym
 from gymnasium.wrappers import RecordVideo
+from highway_env.envs.common.graphics import EnvViewer
 from torchrl.envs import TransformedEnv
 
 from safelane.env import make_base_env, make_gym_env, make_transforms
@@ -45,8 +46,6 @@ def headless_viewer(highway: gym.Env) -> None:
     """Give ``highway`` (an ``rgb_array`` highway-env) a viewer that draws under
     ``SDL_VIDEODRIVER=dummy`` (highway-env's own disables drawing there; offscreen, it needs no
     display)."""
-    from highway_env.envs.common.graphics import EnvViewer
-
     base = highway.unwrapped
     if base.viewer is None:
         base.viewer = EnvViewer(base)
