@@ -39,7 +39,7 @@ REPLAY_BUFFERS = {"prioritized": make_prioritized_buffer, "uniform": make_unifor
 #: reads (its ``in_keys``: observations, action, reward, done flags, the shield's masks), which
 #: makes storing, sampling and checkpointing cheaper (a step carries ~90 keys: safety features,
 #: reward terms, episode statistics); ``all``: every key, e.g. to re-score the stored steps with
-#: another reward later (README, "Using the transforms in your own TorchRL project").
+#: another reward later (docs/transforms.md, "Using the transforms in your own TorchRL project").
 REPLAY_STORE = ("loss", "all")
 
 

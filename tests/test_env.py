@@ -182,3 +182,23 @@ def test_observation_scales_are_saved_with_the_config_and_checked(compose_config
     old = {k: v for k, v in _plain(cfg.env).items() if k != "observation_scales"}
     with pytest.raises(ValueError, match="env.observation_scales is missing"):
         make_transforms(old, cfg.reward, cfg.metrics)
+
+
+@pytest.mark.parametrize("fast_sim", [True, False])
+def test_the_ego_is_drawn_in_the_ego_colour_under_idm_longitudinal(compose_config, fast_sim):
+    """highway-env draws an ``IDMVehicle`` in the traffic's blue; the IDM ego keeps the ego's green,
+    so it can be told apart in ``evaluate.py video=N``."""
+    from highway_env.vehicle.graphics import VehicleGraphics
+
+    from safelane.env import make_gym_env
+
+    cfg = compose_config("experiment=smoke", f"env.fast_sim={fast_sim}")
+    assert cfg.env.longitudinal == "auto" and cfg.env.actions == "lateral"  # IDM braking
+    highway = make_gym_env(cfg.env)
+    highway.reset(seed=0)
+    base = highway.unwrapped
+    assert type(base.vehicle).__name__.endswith("LaneDecisionIDMVehicle")
+    assert VehicleGraphics.get_color(base.vehicle) == VehicleGraphics.EGO_COLOR
+    others = [v for v in base.road.vehicles if v is not base.vehicle]
+    assert others and all(VehicleGraphics.get_color(v) == VehicleGraphics.BLUE for v in others)
+    highway.close()

@@ -1,4 +1,4 @@
-"""The README's user example runs as written."""
+"""The README's user example runs as written, and the transforms page's block that continues it."""
 
 import re
 
@@ -6,11 +6,11 @@ import torch
 from conftest import REPO_ROOT
 
 
-def readme_block(marker):
-    readme = (REPO_ROOT / "README.md").read_text()
-    match = re.search(rf"<!-- {marker} -->\s*```python\n(.*?)```", readme, re.S)
-    assert match, f"README lost its tested example {marker}"
-    return compile(match.group(1), "README.md", "exec")
+def readme_block(marker, page="README.md"):
+    text = (REPO_ROOT / page).read_text()
+    match = re.search(rf"<!-- {marker} -->\s*```python\n(.*?)```", text, re.S)
+    assert match, f"{page} lost its tested example {marker}"
+    return compile(match.group(1), page, "exec")
 
 
 def test_readme_user_example_runs(capsys):
@@ -22,7 +22,7 @@ def test_readme_user_example_runs(capsys):
     assert "tensor" in capsys.readouterr().out
 
     # the second block continues the first: a replay buffer re-scored with another preset
-    exec(readme_block("readme-example-rescoring"), namespace)
+    exec(readme_block("readme-example-rescoring", "docs/transforms.md"), namespace)
     steps = namespace["steps"]
     adaptive, static = namespace["adaptive"][steps], namespace["static"][steps]
     torch.testing.assert_close(static["next", "env_reward"], adaptive["next", "env_reward"])

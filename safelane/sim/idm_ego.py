@@ -18,6 +18,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.graphics import VehicleGraphics
 
 from safelane.sim.road import register_index_safe_type
 from safelane.sim.substep import register_vector_type
@@ -30,6 +31,9 @@ class _LaneDecisionMixin:
     """``act("LANE_LEFT" | "IDLE" | "LANE_RIGHT")`` sets the target lane exactly as highway-env's
     ``ControlledVehicle.act`` does; the IDM vehicle's own ``act`` then steers and accelerates
     (MOBIL is off: ``enable_lane_change = False``)."""
+
+    # highway-env draws every IDMVehicle in the traffic's blue: the ego keeps the ego's colour
+    color = VehicleGraphics.EGO_COLOR
 
     def act(self, action: dict | str = None):
         if isinstance(action, str) and not self.crashed:
