@@ -37,6 +37,7 @@ from torchrl.data import PrioritizedSampler
 from safelane import replay_files
 from safelane.env import num_actions
 from safelane.transforms import KINEMATICS_FEATURES
+from safelane.transforms._common import check_number
 from safelane.validation import ConfigError, check_loaded_bounds, validate_agent_config
 
 FORMAT = "safelane-agent"
@@ -206,14 +207,15 @@ def _is_state_dict(value) -> bool:
 
 
 def _positive_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+    try:
+        check_number("", value, lambda v: v >= 1, ">= 1", integer=True)
+    except ValueError:
+        return False
+    return True
 
 
-def load_agent(path: str | Path) -> AgentFile:
-    """Loads and checks a checkpoint's agent file with ``torch.load(weights_only=True)``; a missing,
-    truncated, corrupt, unsafe (pickled code), old-format or damaged file is a one-line
-    :class:`CheckpointError`."""
-    path = Path(path)
+def _read_agent_file(path: Path) -> Mapping:
+    """The file's contents by ``torch.load(weights_only=True)``, of SafeLane's current format."""
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
     size = path.stat().st_size
@@ -250,6 +252,11 @@ def load_agent(path: str | Path) -> AgentFile:
             f"checkpoint {path} has the old format version {version}: convert it with "
             f"'{CONVERT_HINT} {path}'"
         )
+    return state
+
+
+def _check_entries(state: Mapping, path: Path) -> None:
+    """Every entry present and of its type; the weights finite."""
     for entry in ("config", "observation_shape", "num_actions", "actor", "loss_module", "frames"):
         _check(entry in state, path, f"the entry {entry!r} is missing")
     config = state["config"]
@@ -285,16 +292,23 @@ def load_agent(path: str | Path) -> AgentFile:
             k for k, v in state[entry].items() if v.is_floating_point() and not v.isfinite().all()
         ]
         _check(not bad, path, f"'{entry}' holds non-finite (NaN or inf) weights in {bad[:3]}")
+
+
+def _check_config(state: Mapping, path: Path) -> None:
+    """A bounded, buildable config (nothing built from it but SafeLane's registered classes, on
+    torch's meta device) that gives the file's observation shape and action count."""
+    config = state["config"]
     try:  # bounds first: nothing is built from an oversized config
         check_loaded_bounds(config)
         validate_agent_config(config)
     except ConfigError as error:
         raise CheckpointError(f"checkpoint {path}: its config is unusable ({error})") from None
+    shape = list(state["observation_shape"])
     expected = [int(config["env"]["observation_vehicles"]), len(KINEMATICS_FEATURES)]
     _check(
-        list(shape) == expected,
+        shape == expected,
         path,
-        f"observation_shape={list(shape)} does not match its config's env ({expected})",
+        f"observation_shape={shape} does not match its config's env ({expected})",
     )
     actions = num_actions(config["env"]["actions"])
     _check(
@@ -302,10 +316,20 @@ def load_agent(path: str | Path) -> AgentFile:
         path,
         f"num_actions={state['num_actions']} does not match its config's env.actions ({actions})",
     )
+
+
+def load_agent(path: str | Path) -> AgentFile:
+    """Loads and checks a checkpoint's agent file with ``torch.load(weights_only=True)``; a missing,
+    truncated, corrupt, unsafe (pickled code), old-format, oversized or damaged file is a one-line
+    :class:`CheckpointError`."""
+    path = Path(path)
+    state = _read_agent_file(path)
+    _check_entries(state, path)
+    _check_config(state, path)
     return AgentFile(
         path=path,
-        config=dict(config),
-        observation_shape=tuple(shape),
+        config=dict(state["config"]),
+        observation_shape=tuple(state["observation_shape"]),
         num_actions=int(state["num_actions"]),
         actor=dict(state["actor"]),
         loss_module=dict(state["loss_module"]),

@@ -3,6 +3,7 @@ line composes before Hydra starts a job, and turn known errors into one line and
 
 from __future__ import annotations
 
+import argparse
 import shutil
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -41,8 +42,6 @@ _VALUE_FLAGS = {
 
 def positive_int(text: str) -> int:
     """An ``argparse`` type for a count (frames, steps, runs): an integer >= 1."""
-    import argparse
-
     try:
         value = int(text)
     except ValueError:

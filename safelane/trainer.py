@@ -9,6 +9,7 @@ logging :mod:`safelane.logs`.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
 import time
@@ -22,8 +23,13 @@ import torch
 import tqdm
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
+from torchrl.data import ReplayBuffer
+from torchrl.data.replay_buffers.scheduler import LinearScheduler
 from torchrl.envs import EnvBase
+from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, TargetNetUpdater
 
 from safelane import metrics as episode
 from safelane.agent import (
@@ -108,15 +114,15 @@ class Parts:
     env: EnvBase
     eval_env: EnvBase
     observation_shape: tuple[int, ...]
-    actor: Any
-    policy: Any  # actor + epsilon-greedy
-    egreedy: Any
-    loss_module: Any
-    target_updater: Any
+    actor: QValueActor
+    policy: TensorDictSequential  # actor + epsilon-greedy
+    egreedy: EGreedyModule
+    loss_module: DQNLoss
+    target_updater: TargetNetUpdater
     optimizer: torch.optim.Optimizer
-    replay_buffer: Any
+    replay_buffer: ReplayBuffer  # TensorDict(Prioritized)ReplayBuffer
     stored_keys: list | None  # the keys of a collected step the buffer keeps (None: all)
-    beta_schedule: Any
+    beta_schedule: LinearScheduler | None  # prioritized replay's beta annealing
 
 
 def make_parts(cfg: DictConfig) -> Parts:
@@ -227,6 +233,88 @@ def crossed(frames: int, batch: int, interval: int) -> bool:
     return frames // interval > (frames - batch) // interval
 
 
+def make_collector(parts: Parts, budget, frames: int) -> Collector:
+    """TorchRL's collector for the rest of the budget from ``frames`` (0, or a resumed count)."""
+    return Collector(
+        parts.env,
+        parts.policy,
+        frames_per_batch=int(budget.frames_per_batch),
+        total_frames=int(budget.total_frames) - frames,
+        init_random_frames=max(int(budget.init_random_frames) - frames, 0),
+        auto_register_policy_transforms=False,  # the Q-network needs no InitTracker
+    )
+
+
+class FrameRate:
+    """Frames per second of training alone: the time spent in :meth:`paused` (greedy
+    evaluations, logs, checkpoints) is not counted."""
+
+    def __init__(self, frames: int):
+        self.start, self.start_frames, self.paused_s = time.perf_counter(), frames, 0.0
+
+    def __call__(self, frames: int) -> float:
+        return (frames - self.start_frames) / (time.perf_counter() - self.start - self.paused_s)
+
+    @contextlib.contextmanager
+    def paused(self):
+        since = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.paused_s += time.perf_counter() - since
+
+
+def store_batch(parts: Parts, data: TensorDictBase, counters: Counters, logs, table, recent):
+    """Counts and stores a collected batch; logs its finished episodes (``episodes.csv``, the
+    ``recent`` progress-bar windows) and returns their mean metrics."""
+    counters.frames += data.numel()
+    steps = data.reshape(-1)
+    parts.replay_buffer.extend(
+        steps if parts.stored_keys is None else steps.select(*parts.stored_keys)
+    )
+    done = data["next", "done"].squeeze(-1)
+    if not done.any():
+        return {}
+    finished = episode.compute(table, data["next"][done], step_duration(parts.config["env"]))
+    logs.episodes.write(counters.episodes, counters.frames, finished)
+    counters.episodes += int(done.sum())
+    for name, values in recent.items():
+        values.extend(finished[name].tolist())
+    return {f"train/{name}": v.mean().item() for name, v in finished.items()}
+
+
+def optimise(parts: Parts, cfg: DictConfig, counters: Counters, batch_frames: int) -> dict:
+    """The batch's updates once the warm-up is collected, then epsilon's decay (over the frames
+    the policy collects, not the warm-up's)."""
+    warmup, metrics = int(cfg.budget.init_random_frames), {}
+    if counters.frames >= warmup:
+        num_updates = int(cfg.budget.updates_per_batch)
+        metrics = learn(parts, num_updates, float(cfg.agent.max_grad_norm), counters.frames)
+        counters.updates += num_updates
+    if counters.frames > warmup:
+        parts.egreedy.step(batch_frames)
+    return metrics
+
+
+def interrupted(signum: int, frames: int, checkpoint: Path) -> Interrupted:
+    name = signal.Signals(signum).name
+    return Interrupted(
+        signum,
+        f"interrupted by {name} at frame {frames} ({checkpoint.name} written): rerun the same "
+        "command to resume",
+    )
+
+
+def interrupted_twice(signum: int, frames: int, checkpoints: CheckpointManager) -> Interrupted:
+    latest = checkpoints.latest()
+    again = f"resume from {latest.name}" if latest else "start again"
+    return Interrupted(
+        signum,
+        f"interrupted by {signal.Signals(signum).name} (twice) at frame {frames}: rerun the same "
+        f"command to {again}",
+    )
+
+
 def train(cfg: DictConfig, run_dir: Path) -> dict:
     """Trains one agent as configured; returns the final greedy evaluation metrics.
 
@@ -235,8 +323,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     """
     if int(cfg.threads) > 0:  # before any torch work
         torch.set_num_threads(int(cfg.threads))
-    run_dir, budget, greedy = Path(run_dir), cfg.budget, cfg.greedy_eval
-    total_frames, warmup = int(budget.total_frames), int(budget.init_random_frames)
+    run_dir, total_frames, greedy = Path(run_dir), int(cfg.budget.total_frames), cfg.greedy_eval
     checkpoints = CheckpointManager(run_dir / "checkpoints", keep=int(cfg.checkpoint.keep))
     latest = checkpoint_to_resume(run_dir, OmegaConf.to_container(cfg, resolve=True), cfg.resume)
     seed_everything(int(cfg.seed))
@@ -255,101 +342,57 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                 f"{latest} already holds the whole budget ({counters.frames} frames); nothing to do"
             )
             return evaluate()
-    collector = Collector(
-        parts.env,
-        parts.policy,
-        frames_per_batch=int(budget.frames_per_batch),
-        total_frames=total_frames - counters.frames,
-        init_random_frames=max(warmup - counters.frames, 0),
-        auto_register_policy_transforms=False,  # the Q-network needs no InitTracker
-    )
+    collector = make_collector(parts, cfg.budget, counters.frames)
     if point is not None:
         restore_collector(parts, collector, point)
     # only once the whole checkpoint is restored: a refused one leaves the logs as they were
     logs = RunLogs(cfg, run_dir, [m.name for m in table], counters.frames)
 
     recent = {name: deque(maxlen=20) for name in (episode.SHAPED_RETURN, episode.COLLISION)}
-    start, start_frames, paused = time.perf_counter(), counters.frames, 0.0
+    fps = FrameRate(counters.frames)
     progress = tqdm.tqdm(
         total=total_frames, initial=counters.frames, unit="frame", disable=not cfg.progress_bar
     )
     with StopRequests() as stop:
         try:
             for data in collector:
-                counters.frames += data.numel()
-                frames = counters.frames
-                steps = data.reshape(-1)
-                parts.replay_buffer.extend(
-                    steps if parts.stored_keys is None else steps.select(*parts.stored_keys)
-                )
-                metrics: dict[str, float] = {}
-                done = data["next", "done"].squeeze(-1)
-                if done.any():
-                    finished = episode.compute(table, data["next"][done], seconds_per_step)
-                    logs.episodes.write(counters.episodes, frames, finished)
-                    counters.episodes += int(done.sum())
-                    for name, values in recent.items():
-                        values.extend(finished[name].tolist())
-                    metrics.update(
-                        {f"train/{name}": v.mean().item() for name, v in finished.items()}
-                    )
-                if frames >= warmup:
-                    num_updates = int(budget.updates_per_batch)
-                    metrics.update(
-                        learn(parts, num_updates, float(cfg.agent.max_grad_norm), frames)
-                    )
-                    counters.updates += num_updates
-                if frames > warmup:  # epsilon decays over the frames the policy collects
-                    parts.egreedy.step(data.numel())
+                metrics = store_batch(parts, data, counters, logs, table, recent)
+                metrics.update(optimise(parts, cfg, counters, data.numel()))
                 collector.update_policy_weights_()
-
-                fps = (frames - start_frames) / (time.perf_counter() - start - paused)
+                frames, last = counters.frames, counters.frames == total_frames
                 metrics["train/epsilon"] = parts.egreedy.eps.item()
-                metrics["time/fps"] = fps  # wall clock: the only logged value not deterministic
+                metrics["time/fps"] = fps(frames)  # wall clock: the only value not deterministic
                 if parts.beta_schedule is not None:
                     metrics["train/beta"] = float(parts.replay_buffer.sampler.beta)
-                paused_from = time.perf_counter()  # evaluation and checkpoints: not in fps
-                last = frames == total_frames
-                if crossed(frames, data.numel(), int(greedy.interval_frames)) or last:
-                    final = evaluate()
-                    metrics.update({f"greedy_eval/{name}": value for name, value in final.items()})
-                logs.scalars(metrics, frames)
-                interval = crossed(frames, data.numel(), int(cfg.checkpoint.interval_frames))
-                if interval or last or stop.signum is not None:
-                    path = checkpoints.save(
-                        *capture(parts, counters, collector), frames, parts.replay_buffer
-                    )
-                if stop.signum is not None and not last:
-                    raise Interrupted(
-                        stop.signum,
-                        f"interrupted by {signal.Signals(stop.signum).name} at frame {frames} "
-                        f"({path.name} written): rerun the same command to resume",
-                    )
-                paused += time.perf_counter() - paused_from
+                with fps.paused():
+                    if crossed(frames, data.numel(), int(greedy.interval_frames)) or last:
+                        final = evaluate()
+                        metrics.update({f"greedy_eval/{k}": v for k, v in final.items()})
+                    logs.scalars(metrics, frames)
+                    interval = crossed(frames, data.numel(), int(cfg.checkpoint.interval_frames))
+                    if interval or last or stop.signum is not None:
+                        state = capture(parts, counters, collector)
+                        path = checkpoints.save(*state, frames, parts.replay_buffer)
+                    if stop.signum is not None and not last:
+                        raise interrupted(stop.signum, frames, path)
                 progress.update(data.numel())
                 progress.set_postfix(
-                    fps=f"{fps:.0f}",
-                    eps=f"{parts.egreedy.eps.item():.2f}",
+                    fps=f"{metrics['time/fps']:.0f}",
+                    eps=f"{metrics['train/epsilon']:.2f}",
                     **{name: f"{np.mean(v):.2f}" if v else "-" for name, v in recent.items()},
                 )
         except _SignalAgain as again:  # stopped mid-batch: its checkpoint is not written
-            latest = checkpoints.latest()
-            raise Interrupted(
-                again.signum,
-                f"interrupted by {signal.Signals(again.signum).name} (twice) at frame "
-                f"{counters.frames}: rerun the same command to "
-                f"{f'resume from {latest.name}' if latest else 'start again'}",
-            ) from None
+            raise interrupted_twice(again.signum, counters.frames, checkpoints) from None
         finally:
             progress.close()
     collector.shutdown()
-    final["fps"] = (counters.frames - start_frames) / (time.perf_counter() - start - paused)
+    final["fps"] = fps(counters.frames)
     for env in (parts.env, parts.eval_env):
         if not env.is_closed:  # the collector closes its env once the budget is collected
             env.close()
     print(
         f"trained {counters.frames} frames ({counters.episodes} episodes, {counters.updates} "
-        f"updates) in {time.perf_counter() - start:.0f} s; greedy eval: return "
+        f"updates) in {time.perf_counter() - fps.start:.0f} s; greedy eval: return "
         f"{final[episode.SHAPED_RETURN]:.2f}, env return {final[episode.ENV_RETURN]:.2f}, "
         f"collision rate {final[episode.COLLISION]:.2f}; checkpoint {path}"
     )

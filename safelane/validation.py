@@ -11,7 +11,6 @@ every job of a command line before Hydra starts.
 from __future__ import annotations
 
 import inspect
-import math
 import re
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -42,6 +41,7 @@ from safelane.transforms import (
     NormalizeKinematics,
     SafetyFeatures,
 )
+from safelane.transforms._common import check_number
 
 #: The most parameters a Q-network may have (checked on the meta device, before any allocation):
 #: the paper's MLP has ~80,000, the attention network ~30,000.
@@ -84,14 +84,12 @@ def _get(cfg: Mapping[str, Any], dotted: str) -> Any:
 
 
 def _number(cfg, key: str, ok: Callable[[float], bool], allowed: str, integer: bool = False):
+    """The value at ``key``, checked by :func:`~safelane.transforms._common.check_number`."""
     value = _get(cfg, key)
-    kind = int if integer else (int, float)
-    if isinstance(value, bool) or not isinstance(value, kind) or not math.isfinite(value):
-        raise ConfigError(
-            f"{key}={value!r} is not {'an integer' if integer else 'a number'}: must be {allowed}"
-        )
-    if not ok(value):
-        raise ConfigError(f"{key}={value!r} is out of range: must be {allowed}")
+    try:
+        check_number(key, value, ok, allowed, integer=integer)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
     return value
 
 

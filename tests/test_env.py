@@ -13,10 +13,10 @@ from torchrl.envs.utils import check_env_specs
 
 from safelane.env import highway_config, make_env, make_transforms
 from safelane.transforms import REWARD_TERM_KEYS, SAFETY_FEATURE_KEYS
+from safelane.transforms.actions import KEEP_LANE
 
 ENVS = ["highway", "highway_fast"]
 REWARDS = ["adaptive", "static", "fixed_thresholds", "single_objective"]
-KEEP_LANE = 1  # lateral actions: 0 left, 1 keep lane, 2 right
 
 
 @pytest.mark.parametrize("env_name", ENVS)

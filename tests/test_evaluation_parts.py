@@ -289,8 +289,9 @@ def test_rule_baselines_under_a_shield_never_take_a_masked_action(compose_config
     import safelane.evaluation.policies as policies
     from safelane.env import action_mask_key
     from safelane.evaluation.config import EvaluationError, validate_config
-    from safelane.evaluation.policies import LANE_LEFT, ShieldedRulePolicy, one_hot_action
+    from safelane.evaluation.policies import ShieldedRulePolicy, one_hot_action
     from safelane.evaluation.runner import Agent, build_policy, make_cell_env, rule_agents
+    from safelane.transforms.actions import LANE_LEFT
 
     ttc = OmegaConf.to_container(compose_config("shield=ttc"), resolve=True)
     shielded_agent = Agent(group="full_shield", training_seed=0, config=ttc)
@@ -368,5 +369,5 @@ def test_workers_evaluate_agents_in_parallel_with_the_same_rows(compose_config):
     assert len(rows) == 3 * 6 and pd.DataFrame(parallel).equals(pd.DataFrame(rows))
     assert len({row["group"] for row in rows}) == 3
     for bad in (0, 1.5, "two"):
-        with pytest.raises(EvaluationError, match=r"^workers=.* must be a positive integer"):
+        with pytest.raises(EvaluationError, match=r"^workers=.* must be an integer >= 1"):
             validate_config({**cfg, "workers": bad})

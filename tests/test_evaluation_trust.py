@@ -382,20 +382,26 @@ def test_report_cells_escape_pipes_and_newlines(compose_config, tmp_path):
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("eval.episodes_per_cell=-1", "eval.episodes_per_cell=-1 must be a positive integer"),
+        (
+            "eval.episodes_per_cell=-1",
+            "eval.episodes_per_cell=-1 is out of range: must be an integer >= 1",
+        ),
         ("eval.episodes_per_cell=1.5", "eval.episodes_per_cell=1.5"),
         ("eval.episodes_per_scenario=2.5", "eval.episodes_per_scenario=2.5"),
-        ("workers=0", "workers=0 must be a positive integer"),
+        ("workers=0", "workers=0 is out of range: must be an integer >= 1"),
         ("workers=1.5", "workers=1.5"),
         ("video=-1", "video=-1"),
         ("video=0.5", "video=0.5"),
-        ("eval.seed_base=-1", "eval.seed_base=-1 must be an integer >= 0"),
+        ("eval.seed_base=-1", "eval.seed_base=-1 is out of range: must be an integer >= 0"),
         ("eval.seed_base=1000000.5", "eval.seed_base=1000000.5"),
-        ("eval.max_steps=0", "eval.max_steps=0 must be a positive integer"),
+        ("eval.max_steps=0", "eval.max_steps=0 is out of range: must be an integer >= 1"),
         ("eval.max_steps=2.5", "eval.max_steps=2.5"),
         ("eval.lanes=[3.5]", "eval.lanes=[3.5] must hold positive integer lane counts"),
         ("eval.lanes=[-1]", "eval.lanes=[-1]"),
-        ("eval.densities=[-1.0]", "eval.densities[0]=-1.0 must be a positive number"),
+        (
+            "eval.densities=[-1.0]",
+            "eval.densities[0]=-1.0 is out of range: must be a positive number",
+        ),
         ("eval.report.bootstrap_resamples=-5", "eval.report.bootstrap_resamples=-5"),
         ("eval.report.bootstrap_seed=-1", "eval.report.bootstrap_seed=-1"),
         ("eval.report.block_episodes=2.5", "eval.report.block_episodes=2.5"),
@@ -427,5 +433,5 @@ def test_a_bad_count_on_the_command_line(tmp_path):
         "eval.max_steps=-3",
         f"hydra.run.dir={out_dir}",
     )
-    assert_one_line_error(out, "eval.max_steps=-3 must be a positive integer")
+    assert_one_line_error(out, "eval.max_steps=-3 is out of range: must be an integer >= 1")
     assert not out_dir.exists()

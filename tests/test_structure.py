@@ -319,3 +319,18 @@ def test_a_new_network_and_a_shield_plug_in_by_config(compose_config, registered
     assert greedy["action"].argmax(-1).item() != 0
     parts.env.close()
     parts.eval_env.close()
+
+
+MAX_FUNCTION_LINES = 90  # ~80: one screen, so a reader can follow a function top to bottom
+
+
+def test_no_function_is_longer_than_a_screen_outside_the_simulation():
+    paths = [p for p in PACKAGE.rglob("*.py") if "sim" not in p.relative_to(PACKAGE).parts]
+    long = [
+        f"{path.relative_to(REPO_ROOT)}:{node.name} ({node.end_lineno - node.lineno + 1} lines)"
+        for path in [*paths, REPO_ROOT / "train.py", REPO_ROOT / "evaluate.py"]
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+        and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES
+    ]
+    assert not long, long

@@ -16,6 +16,7 @@ from safelane.evaluation.peers import validate_peers
 from safelane.evaluation.policies import RULE_POLICY_CLASSES
 from safelane.registry import SHIELDS
 from safelane.transforms import SafetyFeatures
+from safelane.transforms._common import check_number
 from safelane.validation import arguments, feature_settings
 
 GRID = "grid"  # the ``scenario`` column of a density x lanes grid cell's episodes
@@ -96,23 +97,21 @@ def check_output_dir(folder: str | Path, key: str = "output_dir", hydra_ok: bool
     )
 
 
+def _number(name: str, value: Any, ok, allowed: str, integer: bool = False) -> float | int:
+    """SafeLane's one number check (:func:`~safelane.transforms._common.check_number`)."""
+    try:
+        return check_number(name, value, ok, allowed, integer=integer)
+    except ValueError as error:
+        raise EvaluationError(str(error)) from None
+
+
 def _positive_int(name: str, value: Any) -> int:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-        raise EvaluationError(f"{name}={value!r} must be a positive integer")
-    return value
+    return _number(name, value, lambda v: v >= 1, "an integer >= 1", integer=True)
 
 
 def _count(name: str, value: Any) -> int:
     """An integer >= 0 (a seed, a count that may be zero); not a bool, a float or a string."""
-    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-        raise EvaluationError(f"{name}={value!r} must be an integer >= 0")
-    return value
-
-
-def _number(name: str, value: Any, ok, allowed: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not ok(value):
-        raise EvaluationError(f"{name}={value!r} must be {allowed}")
-    return float(value)
+    return _number(name, value, lambda v: v >= 0, "an integer >= 0", integer=True)
 
 
 def validate_scenarios(grid: Mapping[str, Any]) -> None:

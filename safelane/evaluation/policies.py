@@ -18,8 +18,7 @@ from torchrl.envs import EnvBase
 from safelane.sim import FastHighwayEnv, FastHighwayEnvFast
 from safelane.sim.vehicles import FAST_VEHICLE_CLASSES
 from safelane.torchrl_access import gym_env
-
-LANE_LEFT, KEEP_LANE, LANE_RIGHT = 0, 1, 2
+from safelane.transforms.actions import KEEP_LANE, LANE_LEFT, LANE_RIGHT
 
 
 def one_hot_action(env: EnvBase, index: int) -> torch.Tensor:

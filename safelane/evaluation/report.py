@@ -507,6 +507,62 @@ def headline_text(episodes: pd.DataFrame, cfg: Mapping[str, Any]) -> str:
     )
 
 
+def flag_text(rules: list[str], flagged: list[str], threshold: float) -> str:
+    """Which grid cells the reference driver finds infeasible (or why none is flagged)."""
+    if not any(g.startswith(REFERENCE) for g in rules):
+        return f"No cell is flagged: {REFERENCE} was not evaluated."
+    if flagged:
+        return (
+            f"Flagged (the reference driver {REFERENCE} collides in more than {threshold:g} of its "
+            f"episodes: the traffic itself is dangerous there, read agents' collisions in these "
+            f"cells against it): {'; '.join(flagged)}."
+        )
+    return f"No cell is flagged ({REFERENCE} collides in at most {threshold:g} of its episodes everywhere)."
+
+
+def video_list_text(episodes: pd.DataFrame) -> str:
+    """One line per recorded video: its file, agent and seeds."""
+    videos = episodes[episodes["video"].fillna("") != ""] if "video" in episodes else episodes[:0]
+    if not len(videos):
+        return "_none recorded (`video=N` records the first N headline episodes of each agent)_"
+    return "\n".join(
+        f"- `{row.video}`: {row.group}"
+        + ("" if pd.isna(row.training_seed) else f" (training seed {int(row.training_seed)})")
+        + f", evaluation seed {int(row.eval_seed)}"
+        for row in videos.itertuples()
+    )
+
+
+def setup_text(grid: Mapping[str, Any], seeds: list, checkpoints: int, rules: list[str]) -> str:
+    """The report's opening bullets: scenarios, grid, seeds, features, agents."""
+    features = dict(grid.get("features") or {})
+    scenarios = "; ".join(
+        describe_scenario(n, sc) for n, sc in (grid.get("scenarios") or {}).items()
+    )
+    return f"""- Scenarios (each fixes the env id and its traffic; every agent keeps its own action set and
+  observation), {int(grid.get("episodes_per_scenario") or 0)} episodes each: {scenarios or "none"}.
+- Grid: densities {list(grid["densities"])} (vehicles_count scaled from each agent's training
+  env) x lanes {list(grid["lanes"])}, {int(grid["episodes_per_cell"])} episodes per cell.
+- Evaluation seeds {seeds[0]}..{seeds[-1]}: episode i of every scenario and cell is seeded with
+  seed_base + i, for every agent; disjoint from every training seed. Env overrides:
+  {dict(grid.get("env_overrides") or {})}. Greedy policies (deterministic exploration).
+- Safety features of the metrics, the same for every agent: {features} (TTC and headway are
+  capped at these horizons). The agents' input does not depend on them; their own shaped
+  return (not comparable anyway) does.
+- {checkpoints} checkpoint(s), grouped by training config minus the seed and the keys that do
+  not change the agent; rule-based baselines: {rules or "none"}."""
+
+
+def grid_note(pct: str) -> str:
+    """How to read the agents x metrics tables."""
+    return f"""{QUOTE_NOTE} Other columns: mean per episode, percentile-bootstrap {pct} interval over the
+"interval unit" (training seeds: each seed's episodes averaged first; a single seed or a
+rule-based baseline: episodes). TTC / headway columns count steps below the threshold. The shaped
+return is each agent's own training reward: it is not comparable across agents (rule-based
+baselines have none). `{REFERENCE}` is the reference driver: highway-env's IDM + MOBIL drives the
+ego, as it drives the traffic."""
+
+
 def build_report(
     episodes: pd.DataFrame, agents, cfg: Mapping[str, Any], directory: Path
 ) -> tuple[str, str]:
@@ -543,47 +599,10 @@ def build_report(
     checkpoints = sorted(c for c in episodes["checkpoint"].unique() if c)
     rules = sorted(g for g in episodes["group"].unique() if g.startswith("rule_"))
     pct = f"{confidence:.0%}"
-    threshold = float(report_cfg["infeasible_above"])
-    if not any(g.startswith(REFERENCE) for g in rules):
-        flag_note = f"No cell is flagged: {REFERENCE} was not evaluated."
-    elif flagged:
-        flag_note = (
-            f"Flagged (the reference driver {REFERENCE} collides in more than {threshold:g} of its "
-            f"episodes: the traffic itself is dangerous there, read agents' collisions in these "
-            f"cells against it): {'; '.join(flagged)}."
-        )
-    else:
-        flag_note = f"No cell is flagged ({REFERENCE} collides in at most {threshold:g} of its episodes everywhere)."
-    videos = episodes[episodes["video"].fillna("") != ""] if "video" in episodes else episodes[:0]
-    if len(videos):
-        video_list = "\n".join(
-            f"- `{row.video}`: {row.group}"
-            + ("" if pd.isna(row.training_seed) else f" (training seed {int(row.training_seed)})")
-            + f", evaluation seed {int(row.eval_seed)}"
-            for row in videos.itertuples()
-        )
-    else:
-        video_list = (
-            "_none recorded (`video=N` records the first N headline episodes of each agent)_"
-        )
-    features = dict(grid.get("features") or {})
-    scenarios = "; ".join(
-        describe_scenario(n, sc) for n, sc in (grid.get("scenarios") or {}).items()
-    )
+    flag_note = flag_text(rules, flagged, float(report_cfg["infeasible_above"]))
     text = f"""# SafeLane evaluation
 
-- Scenarios (each fixes the env id and its traffic; every agent keeps its own action set and
-  observation), {int(grid.get("episodes_per_scenario") or 0)} episodes each: {scenarios or "none"}.
-- Grid: densities {list(grid["densities"])} (vehicles_count scaled from each agent's training
-  env) x lanes {list(grid["lanes"])}, {int(grid["episodes_per_cell"])} episodes per cell.
-- Evaluation seeds {seeds[0]}..{seeds[-1]}: episode i of every scenario and cell is seeded with
-  seed_base + i, for every agent; disjoint from every training seed. Env overrides:
-  {dict(grid.get("env_overrides") or {})}. Greedy policies (deterministic exploration).
-- Safety features of the metrics, the same for every agent: {features} (TTC and headway are
-  capped at these horizons). The agents' input does not depend on them; their own shaped
-  return (not comparable anyway) does.
-- {len(checkpoints)} checkpoint(s), grouped by training config minus the seed and the keys that do
-  not change the agent; rule-based baselines: {rules or "none"}.
+{setup_text(grid, seeds, len(checkpoints), rules)}
 
 ## Headline
 
@@ -591,12 +610,7 @@ def build_report(
 
 ## Agents x metrics, whole grid
 
-{QUOTE_NOTE} Other columns: mean per episode, percentile-bootstrap {pct} interval over the
-"interval unit" (training seeds: each seed's episodes averaged first; a single seed or a
-rule-based baseline: episodes). TTC / headway columns count steps below the threshold. The shaped
-return is each agent's own training reward: it is not comparable across agents (rule-based
-baselines have none). `{REFERENCE}` is the reference driver: highway-env's IDM + MOBIL drives the
-ego, as it drives the traffic.
+{grid_note(pct)}
 
 {summary}
 
@@ -627,7 +641,7 @@ from the runs' training `episodes.csv`. † shaped = the agent's own reward, not
 
 ## Videos
 
-{video_list}
+{video_list_text(episodes)}
 """
     (directory / "report.md").write_text(text)
     printed = f"{headline}\n\nWhole grid:\n\n{summary}\n\n{flag_note}" if headline else summary

@@ -36,11 +36,16 @@ def keep_where_not_reset(
     return torch.where(mask, fresh, previous.to(fresh.dtype).reshape(fresh.shape))
 
 
-def check_number(name: str, value, ok, allowed: str) -> float:
-    """``value`` as a float, or ``ValueError("<name>=<value> ... must be <allowed>")``: each
-    transform checks its own arguments, and the app's config checks report these messages."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"{name}={value!r} is not a number: must be {allowed}")
+def check_number(name: str, value, ok, allowed: str, integer: bool = False) -> float | int:
+    """``value`` as a float (``integer``: an int), or ``ValueError("<name>=<value> ... must be
+    <allowed>")``: SafeLane's one number check. Each transform checks its own arguments with it,
+    and the app's config checks (training, evaluation, agent files) report its messages."""
+    kind = int if integer else (int, float)
+    finite = isinstance(value, int) or (isinstance(value, float) and math.isfinite(value))
+    if isinstance(value, bool) or not isinstance(value, kind) or not finite:
+        raise ValueError(
+            f"{name}={value!r} is not {'an integer' if integer else 'a number'}: must be {allowed}"
+        )
     if not ok(value):
         raise ValueError(f"{name}={value!r} is out of range: must be {allowed}")
-    return float(value)
+    return int(value) if integer else float(value)

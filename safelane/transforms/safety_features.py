@@ -12,6 +12,7 @@ gaps are capped at ``perception_range`` and times at their horizon.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 from tensordict import TensorDictBase
@@ -20,6 +21,7 @@ from torchrl.envs import Transform
 
 from safelane.transforms import keys
 from safelane.transforms._common import check_number, keep_where_not_reset
+from safelane.transforms.actions import LANE_LEFT, LANE_RIGHT
 from safelane.transforms.keys import SAFETY_FEATURE_KEYS
 
 # highway-env geometry (StraightLane.DEFAULT_WIDTH, Vehicle.LENGTH, Vehicle.WIDTH)
@@ -67,6 +69,58 @@ def time_headway(gap: torch.Tensor, speed: torch.Tensor, horizon: float) -> torc
     headway = gap.clamp_min(0) / torch.where(moving, speed, torch.ones_like(speed))
     headway = torch.where(moving, headway, torch.full_like(gap, horizon))
     return torch.where(gap <= 0, torch.zeros_like(gap), headway).clamp(0, horizon)
+
+
+class Scene(NamedTuple):
+    """One Kinematics observation read once, the same way for every transform that reads it
+    (:func:`read_scene`): the ego's lateral position and speeds ``(*batch, 1)``, and the other
+    vehicles' columns ``(*batch, vehicles - 1)``."""
+
+    ego_y: torch.Tensor
+    ego_vx: torch.Tensor
+    ego_vy: torch.Tensor  # zeros when the observation has no vy column
+    dx: torch.Tensor  # offsets along the road, relative to the ego
+    dvx: torch.Tensor  # speeds along the road, relative to the ego
+    y: torch.Tensor  # lateral positions on the road (the ego's plus the relative offset)
+    present: torch.Tensor  # bool: a vehicle, not zero padding
+
+
+#: The observation columns every reader needs.
+REQUIRED_FEATURES = ("presence", "x", "y", "vx")
+
+
+def feature_columns(features: Sequence[str]) -> dict[str, int]:
+    """The column of each of :data:`REQUIRED_FEATURES` (and ``vy`` if present), or ``ValueError``."""
+    features = list(features)
+    missing = set(REQUIRED_FEATURES) - set(features)
+    if missing:
+        raise ValueError(f"features={features!r} lacks {sorted(missing)}")
+    return {name: features.index(name) for name in (*REQUIRED_FEATURES, "vy") if name in features}
+
+
+def read_scene(observation: torch.Tensor, columns: dict[str, int]) -> Scene:
+    """``observation`` (physical units, ego row first; NaN and inf read as 0) as a :class:`Scene`."""
+    observation = torch.nan_to_num(observation.float(), nan=0.0, posinf=0.0, neginf=0.0)
+    ego, others = observation[..., 0, :], observation[..., 1:, :]
+
+    def ego_column(name: str) -> torch.Tensor:
+        return ego[..., columns[name] : columns[name] + 1]
+
+    ego_y = ego_column("y")
+    return Scene(
+        ego_y=ego_y,
+        ego_vx=ego_column("vx"),
+        ego_vy=ego_column("vy") if "vy" in columns else torch.zeros_like(ego_y),
+        dx=others[..., columns["x"]],
+        dvx=others[..., columns["vx"]],
+        y=ego_y + others[..., columns["y"]],
+        present=others[..., columns["presence"]] > 0.5,
+    )
+
+
+def lane_of(y: torch.Tensor, lanes_count: int, lane_width: float) -> torch.Tensor:
+    """The lane whose centre is nearest to lateral position ``y`` (an index, clamped to the road)."""
+    return torch.round(y / lane_width).clamp(0, lanes_count - 1).long()
 
 
 def lanes_overlapped(
@@ -258,13 +312,10 @@ class SafetyFeatures(Transform):
         lateral_lookahead: float = LATERAL_LOOKAHEAD,
         max_steps_since_lane_change: int = 1000,
         action_key: str | None = keys.ACTION,
-        left_action: int = 0,
-        right_action: int = 2,
+        left_action: int = LANE_LEFT,
+        right_action: int = LANE_RIGHT,
     ):
-        features = list(features)
-        missing = {"presence", "x", "y", "vx"} - set(features)
-        if missing:
-            raise ValueError(f"SafetyFeatures needs observation features {sorted(missing)}")
+        columns = feature_columns(features)
         if lanes_count < 1:
             raise ValueError(f"lanes_count must be >= 1, got {lanes_count}")
         for name, value in [
@@ -286,9 +337,8 @@ class SafetyFeatures(Transform):
                 f"left_action={left_action!r} is out of range: must differ from right_action"
             )
         super().__init__(in_keys=[in_key], out_keys=list(SAFETY_FEATURE_KEYS))
+        self.columns = columns
         self.lanes_count = int(lanes_count)
-        self.index = {name: features.index(name) for name in ("presence", "x", "y", "vx")}
-        self.vy_index = features.index("vy") if "vy" in features else None
         self.perception_range = float(perception_range)
         self.ttc_horizon = float(ttc_horizon)
         self.headway_horizon = float(headway_horizon)
@@ -302,37 +352,29 @@ class SafetyFeatures(Transform):
         self.left_action, self.right_action = int(left_action), int(right_action)
 
     # -- the features of one observation ---------------------------------------------------------
-    def lanes_that_matter(self, observation: torch.Tensor) -> torch.Tensor:
+    def lanes_that_matter(self, scene: Scene) -> torch.Tensor:
         """Which other vehicles count in which lane that matters to the ego (see the class
-        docstring), ``(*batch, vehicles - 1, lanes_count)``; ``observation`` as
-        :meth:`observation_features` takes it."""
-        i = self.index
-        ego, others = observation[..., 0, :], observation[..., 1:, :]
-        ego_y = ego[..., i["y"]]
-        ego_vy = ego[..., self.vy_index] if self.vy_index is not None else torch.zeros_like(ego_y)
-        heading_to = ego_y + ego_vy * self.lateral_lookahead
+        docstring), ``(*batch, vehicles - 1, lanes_count)``."""
+        heading_to = scene.ego_y + scene.ego_vy * self.lateral_lookahead
         geometry = (self.lanes_count, self.lane_width, self.vehicle_width)
         ego_lanes = lanes_overlapped(
-            torch.minimum(ego_y, heading_to), torch.maximum(ego_y, heading_to), *geometry
+            torch.minimum(scene.ego_y, heading_to),
+            torch.maximum(scene.ego_y, heading_to),
+            *geometry,
         )
-        others_y = ego_y.unsqueeze(-1) + others[..., i["y"]]
-        others_lanes = lanes_overlapped(others_y, others_y, *geometry)
-        present = (others[..., i["presence"]] > 0.5).unsqueeze(-1)
-        return others_lanes & ego_lanes.unsqueeze(-2) & present
+        others_lanes = lanes_overlapped(scene.y, scene.y, *geometry)
+        return others_lanes & ego_lanes & scene.present.unsqueeze(-1)
 
     def observation_features(self, observation: torch.Tensor) -> dict[str, torch.Tensor]:
         """Features that depend on one observation only (no previous step)."""
-        i = self.index
-        observation = torch.nan_to_num(observation.float(), nan=0.0, posinf=0.0, neginf=0.0)
-        ego, others = observation[..., 0, :], observation[..., 1:, :]
-        present = others[..., i["presence"]] > 0.5
-        in_lane = self.lanes_that_matter(observation)
-        ego_speed = ego[..., i["vx"] : i["vx"] + 1]
-        ego_y = ego[..., i["y"] : i["y"] + 1]
-        dx, dvx = others[..., i["x"]], others[..., i["vx"]]
+        scene = read_scene(observation, self.columns)
+        in_lane = self.lanes_that_matter(scene)
+        ego_speed, ego_y, dx, present = scene.ego_vx, scene.ego_y, scene.dx, scene.present
 
         def neighbours(ahead: bool):
-            return lane_leaders(dx, dvx, in_lane, ahead, self.vehicle_length, self.perception_range)
+            return lane_leaders(
+                dx, scene.dvx, in_lane, ahead, self.vehicle_length, self.perception_range
+            )
 
         leader_gaps, leader_closing, leaders = neighbours(ahead=True)
         gap_front, closing_front, ttc_front, _ = most_urgent(
@@ -356,7 +398,7 @@ class SafetyFeatures(Transform):
         to_left_edge = ego_y + half_lane
         to_right_edge = (self.lanes_count - 1) * self.lane_width + half_lane - ego_y
         to_edge = torch.minimum(to_left_edge, to_right_edge) - self.vehicle_width / 2
-        lane = torch.round(ego_y / self.lane_width).clamp(0, self.lanes_count - 1).long()
+        lane = lane_of(ego_y, self.lanes_count, self.lane_width)
         return {
             keys.EGO_SPEED: ego_speed,
             keys.EGO_LANE: lane,

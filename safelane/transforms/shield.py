@@ -10,20 +10,21 @@ from torchrl.data import Binary, Composite
 from torchrl.envs import Transform
 
 from safelane.transforms._common import check_number
+from safelane.transforms.actions import FASTER, LANE_LEFT, LANE_RIGHT
 from safelane.transforms.keys import ACTION_MASK, OBSERVATION
 from safelane.transforms.safety_features import (
     KINEMATICS_FEATURES,
     LANE_WIDTH,
     VEHICLE_LENGTH,
     VEHICLE_WIDTH,
+    feature_columns,
     lane_leaders,
+    lane_of,
     lanes_overlapped,
+    read_scene,
     time_headway,
     time_to_collision,
 )
-
-# highway-env's DiscreteMetaAction indices (the lateral set is the first three of the meta set)
-LANE_LEFT, KEEP_LANE, LANE_RIGHT, FASTER, SLOWER = range(5)
 
 
 class SafetyShield(Transform):
@@ -93,12 +94,9 @@ class SafetyShield(Transform):
             "vehicle_width",
         ):
             check_number(name, locals()[name], lambda v: v > 0, "> 0")
-        features = list(features)
-        missing = {"presence", "x", "y", "vx"} - set(features)
-        if missing:
-            raise ValueError(f"features={features!r} lacks {sorted(missing)}")
+        columns = feature_columns(features)
         super().__init__(in_keys=[in_key], out_keys=[self.action_mask_key])
-        self.index = {name: features.index(name) for name in ("presence", "x", "y", "vx")}
+        self.columns = columns
         self.lanes_count, self.num_actions = int(lanes_count), int(num_actions)
         self.min_front_ttc, self.min_front_headway = float(min_front_ttc), float(min_front_headway)
         self.min_rear_ttc, self.min_rear_headway = float(min_rear_ttc), float(min_rear_headway)
@@ -110,15 +108,10 @@ class SafetyShield(Transform):
     def lane_safety(self, observation: torch.Tensor) -> dict[str, torch.Tensor]:
         """Per lane (``(*batch, lanes)``): whether a lane change into it is safe, and the leader's
         time-to-collision; and the ego's lane (``(*batch, 1)``)."""
-        i = self.index
-        observation = torch.nan_to_num(observation.float(), nan=0.0, posinf=0.0, neginf=0.0)
-        ego, others = observation[..., 0, :], observation[..., 1:, :]
-        ego_y, ego_speed = ego[..., i["y"] : i["y"] + 1], ego[..., i["vx"] : i["vx"] + 1]
-        dx, dvx = others[..., i["x"]], others[..., i["vx"]]
-        y = ego_y + others[..., i["y"]]  # the others' lateral positions on the road
-        present = (others[..., i["presence"]] > 0.5).unsqueeze(-1)
+        scene = read_scene(observation, self.columns)
+        ego_y, ego_speed, dx, dvx, y = scene.ego_y, scene.ego_vx, scene.dx, scene.dvx, scene.y
         lanes = lanes_overlapped(y, y, self.lanes_count, self.lane_width, self.vehicle_width)
-        in_lane = lanes & present
+        in_lane = lanes & scene.present.unsqueeze(-1)
 
         def neighbours(ahead: bool):
             gap, closing, found = lane_leaders(
@@ -138,7 +131,7 @@ class SafetyShield(Transform):
             & (rear_ttc >= self.min_rear_ttc)
             & (rear_headway >= self.min_rear_headway)
         )
-        ego_lane = torch.round(ego_y / self.lane_width).clamp(0, self.lanes_count - 1).long()
+        ego_lane = lane_of(ego_y, self.lanes_count, self.lane_width)
         return {"safe": safe, "front_ttc": front_ttc, "ego_lane": ego_lane}
 
     def action_mask(self, observation: torch.Tensor) -> torch.Tensor:
