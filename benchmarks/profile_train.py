@@ -49,6 +49,7 @@ from safelane import metrics as episode_metrics  # noqa: E402
 from safelane.checkpoint import CheckpointManager  # noqa: E402
 from safelane.cli import fail, positive_int  # noqa: E402
 from safelane.logs import EpisodeLog, RunLogs  # noqa: E402
+from safelane.resume import RunState  # noqa: E402
 from safelane.validation import ConfigError, validate_train_config  # noqa: E402
 
 MISSING = object()
@@ -111,7 +112,7 @@ PATCHES = [
     (LinearScheduler, "step", "beta schedule"),
     (trainer, "learn", "updates: learn() itself"),
     (trainer, "evaluate_greedy", "greedy evaluation"),
-    (trainer, "capture", "checkpoint: capture state"),
+    (RunState, "save", "checkpoint: capture state"),  # exclusive of the write below
     (CheckpointManager, "save", "checkpoint: write files"),
     (RunLogs, "scalars", "logging"),
     (EpisodeLog, "write", "logging"),

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import pickle
 import random
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -103,31 +103,6 @@ class Counters:
     updates: int = 0
 
 
-def capture(parts, counters: Counters, collector) -> tuple[dict, dict]:
-    """(agent file entries, resume state) of a run now; ``parts`` is the trainer's components."""
-    agent = {
-        "config": parts.config,
-        "observation_shape": list(parts.observation_shape),
-        "num_actions": int(parts.env.action_spec.shape[-1]),
-        "actor": parts.actor.state_dict(),
-        "loss_module": parts.loss_module.state_dict(),  # online and target networks
-    }
-    beta = parts.beta_schedule
-    resume_state = {
-        "optimizer": parts.optimizer.state_dict(),
-        "egreedy": parts.egreedy.state_dict(),
-        "target_updater_counter": getattr(parts.target_updater, "counter", None),
-        "beta_schedule": beta.state_dict() if beta else None,
-        "beta": float(parts.replay_buffer.sampler.beta) if beta else None,
-        "counters": vars(counters).copy(),
-        "rng": rng_states(),
-        # one per env of env.num_envs; none once the collector has closed them (the run's end)
-        "simulators": None if parts.env.is_closed else pickle.dumps(gym_envs(parts.env)),
-        "collector_step": collector_step(collector).clone(),
-    }
-    return agent, resume_state
-
-
 def _load_resume_state(checkpoints: CheckpointManager, frames: int) -> dict:
     """The pickled resume state, only from the run's own ``checkpoints/`` folder."""
     path = checkpoints.resume_path(frames)
@@ -150,7 +125,7 @@ def _is_count(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value >= 0
 
 
-#: What each entry of a resume state must be (:func:`capture` writes them, ``replay_files``
+#: What each entry of a resume state must be (:class:`RunState` writes them, ``replay_files``
 #: :meth:`CheckpointManager.save`), checked before any is applied.
 _RESUME_ENTRIES = {
     "optimizer": lambda v: (
@@ -283,37 +258,6 @@ def _load_optimizer(optimizer: torch.optim.Optimizer, saved: Mapping) -> None:
                     )
 
 
-def restore(parts, checkpoints: CheckpointManager, latest: Path) -> tuple[Counters, ResumePoint]:
-    """Loads the networks, optimizer, schedules, replay buffer and counters of ``latest`` into
-    ``parts``; returns the counters and the checked checkpoint (the rest is for
-    :func:`restore_collector`, once the collector exists). What does not fit this run is a
-    one-line :class:`CheckpointError`."""
-    frames = int(latest.name.removeprefix("checkpoint_").removesuffix(".pt"))
-    point = load_resume_point(checkpoints, frames)
-    agent, state = point.agent, point.state
-    part = "networks"
-    try:
-        parts.actor.load_state_dict(agent.actor)
-        parts.loss_module.load_state_dict(agent.loss_module)
-        part = "optimizer state"
-        _load_optimizer(parts.optimizer, state["optimizer"])
-        part = "exploration and schedule states"
-        parts.egreedy.load_state_dict(state["egreedy"])
-        if hasattr(parts.target_updater, "counter"):
-            parts.target_updater.counter = state["target_updater_counter"]
-        if parts.beta_schedule is not None:
-            parts.beta_schedule.load_state_dict(state["beta_schedule"])
-            parts.replay_buffer.sampler.beta = state["beta"]
-        part = f"replay buffer {checkpoints.replay_path(frames)}"
-        parts.replay_buffer.loads(checkpoints.replay_path(frames))  # its files checked above
-    except Exception as error:
-        raise CheckpointError(
-            f"checkpoint {latest}: its {part} does not fit this run ({_reason(error)}); "
-            f"{_older_intact(checkpoints, frames)}"
-        ) from None
-    return Counters(**state["counters"]), point
-
-
 def _fits_step(saved: TensorDictBase, current: TensorDictBase) -> bool:
     """Whether a saved collector step has every entry of the current one, of the same shape and
     dtype (it may hold more: the last action, which a fresh collector has not taken yet)."""
@@ -329,23 +273,131 @@ def _fits_step(saved: TensorDictBase, current: TensorDictBase) -> bool:
     )
 
 
-def restore_collector(parts, collector, point: ResumePoint) -> None:
-    """The simulator mid-episode, the collector's current step (transform state included) and
-    the RNG states: the collector continues where the checkpoint was taken."""
-    if point.simulators is None:
-        raise ResumeError("the checkpoint is a finished run's last one: there is nothing to resume")
-    state, path = point.state, point.agent.path
-    if not _fits_step(state["collector_step"], collector_step(collector)):
-        raise CheckpointError(f"checkpoint {path}: its collector step does not fit this run's env")
-    try:
-        set_gym_envs(parts.env, point.simulators)
-        collector_step(collector).update(state["collector_step"])
-        apply_action_mask(parts.env, collector_step(collector))  # a shield's mask: the restored one
-        set_rng_states(state["rng"])
-    except Exception as error:
-        raise CheckpointError(
-            f"checkpoint {path}: its simulators or RNG states do not fit this run ({_reason(error)})"
-        ) from None
+@dataclass
+class Entry:
+    """One part of a run's resumable state: how to read it now (``save``) and put it back
+    (``load``); :data:`_RESUME_ENTRIES` says what a saved one must look like."""
+
+    save: Callable[[], Any]
+    load: Callable[[Any], None]
+
+
+class RunState:
+    """A run's state in one place, as a registry of named entries (TorchRL's ``Checkpoint``
+    registry is the model): :meth:`save` writes the agent file, every entry and the replay
+    buffer into a checkpoint; :meth:`load` reads a checked checkpoint back, entry by entry.
+
+    The collector is built from the restored frame count, so its entries (the simulators
+    mid-episode, its current step, the RNG states last) are put back by :meth:`load_collector`
+    once it exists; :meth:`load` puts back the networks, optimizer, schedules, counters and the
+    replay buffer.
+    """
+
+    def __init__(self, parts, counters: Counters, checkpoints: CheckpointManager):
+        self.parts, self.counters, self.checkpoints = parts, counters, checkpoints
+        beta, sampler = parts.beta_schedule, parts.replay_buffer.sampler
+        updater = parts.target_updater
+        self.entries = {  # applied in this order by load()
+            "optimizer": Entry(
+                parts.optimizer.state_dict, lambda s: _load_optimizer(parts.optimizer, s)
+            ),
+            "egreedy": Entry(parts.egreedy.state_dict, parts.egreedy.load_state_dict),
+            "target_updater_counter": Entry(
+                lambda: getattr(updater, "counter", None),
+                lambda v: setattr(updater, "counter", v) if hasattr(updater, "counter") else None,
+            ),
+            "beta_schedule": Entry(
+                lambda: beta.state_dict() if beta else None,
+                lambda s: beta.load_state_dict(s) if beta else None,
+            ),
+            "beta": Entry(
+                lambda: float(sampler.beta) if beta else None,
+                lambda v: setattr(sampler, "beta", v) if beta else None,
+            ),
+            "counters": Entry(
+                lambda: vars(counters).copy(),
+                lambda v: [setattr(counters, k, n) for k, n in v.items()],
+            ),
+        }
+        self.collector_entries: dict[str, Entry] = {}
+
+    def track_collector(self, collector) -> None:
+        """Its entries: the simulators (one per env of ``env.num_envs``; none once the collector
+        has closed them, at the run's end), its current step, the RNG states."""
+        env = self.parts.env
+        self.collector_entries = {
+            "simulators": Entry(
+                lambda: None if env.is_closed else pickle.dumps(gym_envs(env)),
+                lambda v: set_gym_envs(env, v),
+            ),
+            "collector_step": Entry(
+                lambda: collector_step(collector).clone(),
+                lambda v: collector_step(collector).update(v),
+            ),
+            "rng": Entry(rng_states, set_rng_states),
+        }
+        self.collector = collector
+
+    def save(self, frames: int) -> Path:
+        """The checkpoint at ``frames`` (:meth:`CheckpointManager.save`: atomic, agent file last)."""
+        parts = self.parts
+        agent = {
+            "config": parts.config,
+            "observation_shape": list(parts.observation_shape),
+            "num_actions": int(parts.env.action_spec.shape[-1]),
+            "actor": parts.actor.state_dict(),
+            "loss_module": parts.loss_module.state_dict(),  # online and target networks
+        }
+        entries = {**self.entries, **self.collector_entries}
+        resume_state = {name: entry.save() for name, entry in entries.items()}
+        return self.checkpoints.save(agent, resume_state, frames, parts.replay_buffer)
+
+    def load(self, latest: Path) -> ResumePoint:
+        """Puts ``latest``'s networks, entries and replay buffer back into the run's components
+        (the counters included); returns the checked checkpoint for :meth:`load_collector`.
+        What does not fit this run is a one-line :class:`CheckpointError`."""
+        checkpoints, parts = self.checkpoints, self.parts
+        frames = int(latest.name.removeprefix("checkpoint_").removesuffix(".pt"))
+        point = load_resume_point(checkpoints, frames)
+        part = "networks"
+        try:
+            parts.actor.load_state_dict(point.agent.actor)
+            parts.loss_module.load_state_dict(point.agent.loss_module)
+            for name, entry in self.entries.items():
+                part = "optimizer state" if name == "optimizer" else f"{name} state"
+                entry.load(point.state[name])
+            part = f"replay buffer {checkpoints.replay_path(frames)}"
+            parts.replay_buffer.loads(checkpoints.replay_path(frames))  # its files checked above
+        except Exception as error:
+            raise CheckpointError(
+                f"checkpoint {latest}: its {part} does not fit this run ({_reason(error)}); "
+                f"{_older_intact(checkpoints, frames)}"
+            ) from None
+        return point
+
+    def load_collector(self, point: ResumePoint) -> None:
+        """The simulator mid-episode, the collector's current step (transform state included) and
+        the RNG states: the collector continues where the checkpoint was taken."""
+        if point.simulators is None:
+            raise ResumeError(
+                "the checkpoint is a finished run's last one: there is nothing to resume"
+            )
+        state, path = point.state, point.agent.path
+        if not _fits_step(state["collector_step"], collector_step(self.collector)):
+            raise CheckpointError(
+                f"checkpoint {path}: its collector step does not fit this run's env"
+            )
+        try:
+            self.collector_entries["simulators"].load(point.simulators)
+            self.collector_entries["collector_step"].load(state["collector_step"])
+            # a shield's mask: the restored one
+            apply_action_mask(self.parts.env, collector_step(self.collector))
+            self.collector_entries["rng"].load(state["rng"])
+        except Exception as error:
+            raise CheckpointError(
+                f"checkpoint {path}: its simulators or RNG states do not fit this run "
+                f"({_reason(error)})"
+            ) from None
 
 
 def check_train_jobs(jobs: list) -> None:

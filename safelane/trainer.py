@@ -2,7 +2,7 @@
 
 Read top to bottom: :func:`make_parts` builds the components, :func:`train` runs one loop over
 collected batches that stores the batch, runs ``updates_per_batch`` optimisation steps, decays
-epsilon, evaluates greedily now and then, logs, and checkpoints. SIGINT and SIGTERM stop it at the
+epsilon, evaluates greedily now and then, logs, and checkpoints (:class:`~safelane.resume.RunState`). SIGINT and SIGTERM stop it at the
 end of a batch, with a checkpoint there (:class:`StopRequests`). Resuming is :mod:`safelane.resume`,
 logging :mod:`safelane.logs`.
 """
@@ -48,14 +48,7 @@ from safelane.replay import (
     stored_keys,
     update_priorities,
 )
-from safelane.resume import (
-    Counters,
-    capture,
-    checkpoint_to_resume,
-    restore,
-    restore_collector,
-    seed_everything,
-)
+from safelane.resume import Counters, RunState, checkpoint_to_resume, seed_everything
 from safelane.rollout import greedy_episode
 
 
@@ -334,7 +327,9 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
     def evaluate() -> dict[str, float]:
         return evaluate_greedy(parts.eval_env, parts.actor, eval_seeds, table, seconds_per_step)
 
-    counters, point = restore(parts, checkpoints, latest) if latest else (Counters(), None)
+    counters = Counters()
+    run_state = RunState(parts, counters, checkpoints)
+    point = run_state.load(latest) if latest else None
     if latest is not None:
         print(f"resuming {latest} at frame {counters.frames}")
         if counters.frames >= total_frames:
@@ -343,8 +338,9 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
             )
             return evaluate()
     collector = make_collector(parts, cfg.budget, counters.frames)
+    run_state.track_collector(collector)
     if point is not None:
-        restore_collector(parts, collector, point)
+        run_state.load_collector(point)
     # only once the whole checkpoint is restored: a refused one leaves the logs as they were
     logs = RunLogs(cfg, run_dir, [m.name for m in table], counters.frames)
 
@@ -371,8 +367,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                     logs.scalars(metrics, frames)
                     interval = crossed(frames, data.numel(), int(cfg.checkpoint.interval_frames))
                     if interval or last or stop.signum is not None:
-                        state = capture(parts, counters, collector)
-                        path = checkpoints.save(*state, frames, parts.replay_buffer)
+                        path = run_state.save(frames)
                     if stop.signum is not None and not last:
                         raise interrupted(stop.signum, frames, path)
                 progress.update(data.numel())
