@@ -58,8 +58,8 @@ LOADED_BOUNDS = {
     "env.simulation_frequency": 100,  # [Hz]
     "env.observation_vehicles": 100,
 }
-#: vehicles x duration x simulation frequency: ~170 times stock highway-v0's 30,000
-MAX_VEHICLE_STEPS = 5_000_000
+#: vehicles x duration x simulation frequency per episode: ~17 times stock highway-v0's 30,000
+MAX_VEHICLE_STEPS = 500_000
 #: The shape of a loaded config: nesting depth, list length, string length, entries in all.
 MAX_DEPTH, MAX_ITEMS, MAX_STRING, MAX_NODES = 8, 64, 1000, 10_000
 #: Config keys whose values become a part of the run directory's path (``conf/config.yaml``).
