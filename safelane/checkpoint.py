@@ -24,6 +24,7 @@ import io
 import os
 import pickle
 import re
+import reprlib
 import shutil
 import zipfile
 from collections.abc import Mapping
@@ -206,6 +207,33 @@ def _is_state_dict(value) -> bool:
     )
 
 
+#: The most weights an agent file may hold (the paper's MLP has ~80,000 per network).
+MAX_WEIGHTS = 50_000_000
+WEIGHT_DTYPES = (torch.float32, torch.float64, torch.float16, torch.bfloat16)
+
+
+def _weights_problem(tensors: Mapping[str, torch.Tensor]) -> str | None:
+    """Why these tensors are not plain weights, or None: dense CPU floating-point tensors that own
+    their elements (a stride-0 view of one element would unfold into gigabytes), finite, and at
+    most :data:`MAX_WEIGHTS` in all."""
+    total = 0
+    for name, value in tensors.items():
+        if value.layout != torch.strided or value.device.type != "cpu":
+            return f"{name!r} is not a dense CPU tensor"
+        if value.dtype not in WEIGHT_DTYPES:
+            return f"{name!r} has dtype {value.dtype}, not a floating-point weight"
+        if value.numel() and 0 in value.stride():
+            return f"{name!r} repeats its elements (a zero stride)"
+        if value.numel() * value.element_size() > value.untyped_storage().nbytes():
+            return f"{name!r} has more elements than its storage holds"
+        total += value.numel()
+        if total > MAX_WEIGHTS:
+            return f"it holds over {MAX_WEIGHTS:,} weights"
+        if not value.isfinite().all():
+            return f"{name!r} holds non-finite (NaN or inf) weights"
+    return None
+
+
 def _positive_int(value) -> bool:
     try:
         check_number("", value, lambda v: v >= 1, ">= 1", integer=True)
@@ -279,19 +307,18 @@ def _check_entries(state: Mapping, path: Path) -> None:
     _check(
         isinstance(shape, (list, tuple)) and len(shape) == 2 and all(map(_positive_int, shape)),
         path,
-        f"observation_shape={shape!r} is not two positive integers",
+        f"observation_shape={reprlib.repr(shape)} is not two positive integers",
     )
     _check(_positive_int(state["num_actions"]), path, "num_actions is not a positive integer")
     _check(_is_state_dict(state["actor"]), path, "'actor' is not a state dict of tensors")
     _check(
         _is_state_dict(state["loss_module"]), path, "'loss_module' is not a state dict of tensors"
     )
-    _check(isinstance(state["frames"], int), path, "'frames' is not an integer")
+    frames = state["frames"]
+    _check(type(frames) is int and frames >= 0, path, "'frames' is not a count")
     for entry in ("actor", "loss_module"):
-        bad = [
-            k for k, v in state[entry].items() if v.is_floating_point() and not v.isfinite().all()
-        ]
-        _check(not bad, path, f"'{entry}' holds non-finite (NaN or inf) weights in {bad[:3]}")
+        problem = _weights_problem(state[entry])
+        _check(problem is None, path, f"'{entry}': {problem}")
 
 
 def _check_config(state: Mapping, path: Path) -> None:
@@ -303,6 +330,11 @@ def _check_config(state: Mapping, path: Path) -> None:
         validate_agent_config(config)
     except ConfigError as error:
         raise CheckpointError(f"checkpoint {path}: its config is unusable ({error})") from None
+    except Exception as error:  # a value of a kind no check foresaw: still one line
+        text = (str(error).strip().splitlines() or [""])[0][:200]
+        raise CheckpointError(
+            f"checkpoint {path}: its config is unusable ({type(error).__name__}: {text})"
+        ) from None
     shape = list(state["observation_shape"])
     expected = [int(config["env"]["observation_vehicles"]), len(KINEMATICS_FEATURES)]
     _check(

@@ -21,6 +21,7 @@ from safelane.agent import make_actor
 from safelane.checkpoint import AgentFile, CheckpointError, load_agent
 from safelane.env import make_env, num_actions
 from safelane.registry import SHIELDS
+from safelane.transforms._common import check_number
 from safelane.validation import ConfigError, check_loaded_bounds, validate_env
 
 #: ``load_env(scenario=...)``: stock highway-env's own traffic of each env id (its
@@ -34,6 +35,17 @@ SCENARIO_KEYS = (
     "policy_frequency",
     "simulation_frequency",
 )
+
+
+#: Env keys that make the agent's observation or action set: ``load_env`` keeps the agent's own.
+INTERFACE_KEYS = ("actions", "observation_vehicles", "observation_scales", "longitudinal")
+
+
+def check_seed(seed: Any) -> None:
+    try:
+        check_number("seed", seed, lambda v: 0 <= v < 2**63, "an integer in [0, 2**63)", True)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
 
 
 def _agent(agent: str | Path | AgentFile) -> AgentFile:
@@ -98,8 +110,16 @@ def load_env(
     agent = _agent(agent)
     config = agent.config
     env_cfg = dict(config["env"])
+    if seed is not None:
+        check_seed(seed)
+    changed_interface = sorted(set(env_overrides) & set(INTERFACE_KEYS))
+    if changed_interface:
+        raise ConfigError(
+            f"env.{changed_interface[0]} is the agent's own (its observation or actions): "
+            f"load_env cannot change {list(INTERFACE_KEYS)}"
+        )
     if scenario is not None:
-        if scenario not in SCENARIO_ENVS:
+        if not isinstance(scenario, str) or scenario not in SCENARIO_ENVS:
             raise ConfigError(
                 f"scenario={scenario!r} is unknown: must be one of {list(SCENARIO_ENVS)}"
             )

@@ -68,9 +68,11 @@ def checkpoint_to_resume(run_dir: Path, config: Mapping[str, Any], resume: bool)
         raise ResumeError(
             f"{run_dir} already holds checkpoints; pass resume=true to continue it or use a new run directory"
         )
-    changed = config_differences(load_resume_point(checkpoints, frames[-1]).agent.config, config)
+    # the safe agent file's config first: a run that must not resume unpickles nothing
+    changed = config_differences(load_agent(latest).config, config)
     if changed:
         raise ResumeError(f"cannot resume {latest}: the config differs ({'; '.join(changed[:3])})")
+    load_resume_point(checkpoints, frames[-1])
     return latest
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import inspect
 import re
+import reprlib
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -60,6 +61,8 @@ LOADED_BOUNDS = {
 }
 #: vehicles x duration x simulation frequency per episode: ~17 times stock highway-v0's 30,000
 MAX_VEHICLE_STEPS = 500_000
+#: highway-env's vehicles_density of a loaded env (its default is 1; the evaluation's grid, 0.5-2)
+DENSITY_BOUNDS = (0.1, 10.0)
 #: The shape of a loaded config: nesting depth, list length, string length, entries in all.
 MAX_DEPTH, MAX_ITEMS, MAX_STRING, MAX_NODES = 8, 64, 1000, 10_000
 #: Config keys whose values become a part of the run directory's path (``conf/config.yaml``).
@@ -95,8 +98,12 @@ def _number(cfg, key: str, ok: Callable[[float], bool], allowed: str, integer: b
 
 def _choice(cfg, key: str, choices) -> Any:
     value = _get(cfg, key)
-    if value not in choices:
-        raise ConfigError(f"{key}={value!r} is unknown: must be one of {list(choices)}")
+    try:
+        known = value in choices
+    except TypeError:  # an unhashable value (a list, a mapping)
+        known = False
+    if not known:
+        raise ConfigError(f"{key}={reprlib.repr(value)} is unknown: must be one of {list(choices)}")
     return value
 
 
@@ -111,7 +118,10 @@ def arguments(callable_, exclude=()) -> list[str]:
 
 def _build(prefix: str, allowed: list[str], settings: Mapping[str, Any], build: Callable) -> Any:
     """``build()``, after checking ``settings``' keys against ``allowed``; the builder's own
-    ``ValueError`` becomes a ConfigError naming the key under ``prefix``."""
+    ``ValueError`` (or ``TypeError``: a value of the wrong kind) becomes a ConfigError naming the
+    key under ``prefix``."""
+    if not isinstance(settings, Mapping):
+        raise ConfigError(f"{prefix.rstrip('.')}={reprlib.repr(settings)} is not a mapping")
     for key in settings:
         if key not in allowed:
             raise ConfigError(f"{prefix}{key} is not a known setting: must be one of {allowed}")
@@ -119,6 +129,12 @@ def _build(prefix: str, allowed: list[str], settings: Mapping[str, Any], build: 
         return build()
     except ValueError as error:
         raise ConfigError(f"{prefix}{error}") from None
+    except TypeError as error:  # a value of the wrong kind (an int where a list goes...)
+        text = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        raise ConfigError(
+            f"{prefix.rstrip('.')}={reprlib.repr(dict(settings))} holds a value of the wrong "
+            f"kind ({text})"
+        ) from None
 
 
 def reward_settings() -> list[str]:
@@ -303,8 +319,19 @@ def check_loaded_bounds(cfg: Mapping[str, Any]) -> None:
             raise ConfigError(f"{where}={value!r} is not a plain value")
 
     walk(cfg, "", 0)
+    check_env_bounds(_get(cfg, "env"))
+
+
+def check_env_bounds(env: Mapping[str, Any], prefix: str = "env") -> None:
+    """An env config of a loaded file, or one the evaluation builds from it (a grid cell scales
+    its vehicle count by the density), within :data:`LOADED_BOUNDS`."""
+    if not isinstance(env, Mapping):
+        raise ConfigError(f"{prefix} is not a mapping")
+    cfg = {"env": env}
     for key, limit in LOADED_BOUNDS.items():
         _number(cfg, key, lambda v, limit=limit: v <= limit, f"<= {limit}", integer=True)
+    low, high = DENSITY_BOUNDS
+    _number(cfg, "env.vehicles_density", lambda v: low <= v <= high, f"in [{low}, {high}]")
     steps = (
         _get(cfg, "env.vehicles_count")
         * _get(cfg, "env.duration")

@@ -5,9 +5,11 @@ changed; each payload would create a marker file if it ran.
 """
 
 import csv
+import functools
 import math
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -224,7 +226,30 @@ def bounds_cases(shielded_state) -> dict:
         "NaN weights": (weights(math.nan), "non-finite"),
         "inf weights": (weights(math.inf), "non-finite"),
         "shape": (setting("env.observation_vehicles", 7), "observation_shape"),
+        "a tiny density (huge grid cells)": (setting("env.vehicles_density", 1e-5), "density"),
+        "a stride-0 tensor": (
+            lambda s: s["actor"].update(x=torch.zeros(1).expand(2**28)),
+            "repeats its elements",
+        ),
+        "complex weights": (
+            lambda s: s["actor"].update({actor_key: s["actor"][actor_key].to(torch.complex64)}),
+            "not a floating-point weight",
+        ),
+        "an int where a list goes": (setting("agent.network.hidden_sizes", 5), "hidden_sizes"),
+        "a list where a name goes": (setting("env.actions", ["meta"]), "env.actions"),
+        "no feature settings": (setting("env.features", None), "env.features"),
     }
+
+
+def test_a_deeply_nested_entry_is_one_line(shielded, tmp_path):
+    limit = sys.getrecursionlimit()
+    sys.setrecursionlimit(20_000)  # torch.save of the crafted file needs it; loading does not
+    try:
+        deep = functools.reduce(lambda inner, _: [inner], range(3000), 1)
+        path = crafted(shielded, tmp_path / "deep.pt", lambda s: s.update(observation_shape=deep))
+    finally:
+        sys.setrecursionlimit(limit)
+    assert_refused(path, "observation_shape=")
 
 
 def test_loaded_configs_are_bounded_before_anything_is_built(shielded, tmp_path):
@@ -387,3 +412,43 @@ def test_scenarios_are_stock_highway_env_traffic():
         assert {k: scenarios[name][k] for k in SCENARIO_KEYS} == {
             k: stock[k] for k in SCENARIO_KEYS
         }
+
+
+def test_load_env_refuses_bad_arguments_in_one_line(shielded):
+    from safelane.validation import ConfigError
+
+    for kwargs, message in [
+        ({"scenario": ["highway-v0"]}, "scenario="),
+        ({"seed": -1}, "seed=-1"),
+        ({"seed": "x"}, "seed='x'"),
+        ({"actions": "meta"}, "env.actions is the agent's own"),
+        ({"observation_vehicles": 20}, "env.observation_vehicles is the agent's own"),
+        ({"features": None}, "env.features"),
+        ({"vehicles_count": 10**6}, "env.vehicles_count"),
+    ]:
+        with pytest.raises(ConfigError, match=re.escape(message)) as error:
+            load_env(shielded, **kwargs)
+        assert "\n" not in str(error.value)
+
+
+def test_a_run_that_must_not_resume_unpickles_nothing(shielded, tmp_path):
+    """A run folder someone gave you: with another config, its pickled resume state is never
+    read (the agent file's config, loaded safely, is compared first)."""
+    from safelane.resume import ResumeError, checkpoint_to_resume
+
+    run = tmp_path / "given"
+    shutil.copytree(shielded.parent.parent, run)
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self):
+            return (Path.touch, (marker,))
+
+    resume_file = next((run / "checkpoints").glob("resume_*.pt"))
+    state = torch.load(resume_file, weights_only=False)
+    state["payload"] = Payload()
+    torch.save(state, resume_file)
+    config = dict(load_agent(shielded).config, seed=7)
+    with pytest.raises(ResumeError, match="the config differs"):
+        checkpoint_to_resume(run, config, True)
+    assert not marker.exists()

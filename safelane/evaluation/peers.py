@@ -40,7 +40,10 @@ from safelane.env import ENV_IDS
 from safelane.evaluation.errors import EvaluationError
 from safelane.evaluation.policies import one_hot_action
 from safelane.torchrl_access import gym_env
+from safelane.transforms._common import check_number
+from safelane.validation import ConfigError, check_loaded_bounds, validate_env, validate_reward
 
+MAX_MODEL_BYTES = 256 * 2**20  # the recipe's model.zip is well under 1 MB
 PEER_FILE = "peer.json"  # written by benchmarks/peer_sb3.py beside model.zip
 MODEL_FILE = "model.zip"
 RECIPE_STEPS = 20000  # the published recipe's model.learn(int(2e4))
@@ -97,6 +100,17 @@ def read_peer(path: str | Path) -> tuple[Path, dict]:
         raise EvaluationError(
             f"peer {path}: {meta_path} must give an integer seed and an observation config"
         )
+    try:  # the env and reward it is driven on: bounded and valid, as an agent file's
+        check_loaded_bounds({k: meta[k] for k in ("env", "reward", "observation")})
+        checked = {"env": meta["env"], "reward": meta["reward"]}
+        validate_env(checked)
+        validate_reward(checked)
+        vehicles = meta["observation"].get("vehicles_count", 5)
+        check_number(
+            "observation.vehicles_count", vehicles, lambda v: 1 <= v <= 100, "in [1, 100]", True
+        )
+    except (ConfigError, ValueError) as error:
+        raise EvaluationError(f"peer {path}: {meta_path}: {error}") from None
     return model, meta
 
 
@@ -147,8 +161,18 @@ def read_model_zip(model: Path) -> tuple[dict, dict[str, Any]]:
     """The model's ``data`` JSON (parsed, nothing unpickled) and its ``.pth`` entries, each loaded
     with ``torch.load(weights_only=True)``; :class:`EvaluationError` for a file that is not such a
     zip, or whose ``data`` holds a pickled object :data:`REBUILT` does not cover."""
+    size = model.stat().st_size
+    if size > MAX_MODEL_BYTES:
+        raise EvaluationError(
+            f"peer {model}: {size:,} bytes, a model is at most {MAX_MODEL_BYTES:,}"
+        )
     try:
         archive = zipfile.ZipFile(io.BytesIO(model.read_bytes()))
+        unpacked = sum(info.file_size for info in archive.infolist())
+        if unpacked > MAX_MODEL_BYTES:  # a zip bomb: checked before anything is decompressed
+            raise EvaluationError(
+                f"peer {model}: its entries unpack to {unpacked:,} bytes, at most {MAX_MODEL_BYTES:,}"
+            )
         names = archive.namelist()
         if len(names) != len(set(names)):
             raise EvaluationError(f"peer {model}: the zip holds an entry twice")

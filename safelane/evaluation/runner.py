@@ -35,6 +35,7 @@ from safelane.evaluation.policies import RULE_POLICY_CLASSES, ShieldedRulePolicy
 from safelane.evaluation.video import make_video_env, video_name
 from safelane.policy import build_actor
 from safelane.rollout import greedy_episode
+from safelane.validation import ConfigError, check_env_bounds
 
 #: Env keys that do not make two training envs different for a rule-based baseline: the
 #: simulation is bit-identical either way, the safety features only feed the (agent's) reward
@@ -276,6 +277,21 @@ def check_features(agent: Agent, features: Mapping[str, Any]) -> None:
         )
 
 
+def check_cell_bounds(agent: Agent, grid: Mapping[str, Any]) -> None:
+    """Every env an agent from a file is driven on stays within the loaded-config bounds: a grid
+    cell scales the file's vehicle count by the density, so a tiny density in the file would
+    make the cells' traffic huge."""
+    if agent.rule is not None:
+        return
+    overrides, features = grid.get("env_overrides") or {}, grid.get("features")
+    for cell in scenario_cells(grid) + grid_cells(grid, agent.config["env"]):
+        env_cfg = cell_env_config(agent.config["env"], cell, overrides, features)
+        try:
+            check_env_bounds(env_cfg)
+        except ConfigError as error:
+            raise EvaluationError(f"{agent.name}: its {cell.scenario} env: {error}") from None
+
+
 def build_policy(agent: Agent, env):
     """The agent's greedy policy on ``env``; checks the checkpoint fits the env."""
     if agent.rule is not None:
@@ -340,6 +356,7 @@ def evaluate_agents(
     features = dict(grid.get("features") or {})
     for agent in agents:
         check_features(agent, features)  # every refusal before the first episode
+        check_cell_bounds(agent, grid)
     workers = min(int(cfg.get("workers") or 1), len(agents))
     if workers <= 1:
         per_agent = []
