@@ -28,6 +28,18 @@ from pathlib import Path
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
+import gymnasium as gym  # noqa: E402
+import highway_env  # noqa: E402, F401  (registers the envs)
+import torch  # noqa: E402
+from hydra import compose, initialize_config_dir  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+
+from safelane.cli import positive_int  # noqa: E402
+from safelane.env import TRAFFIC_KEYS, highway_config  # noqa: E402
+from safelane.sim import make_highway  # noqa: E402
+
+# stable-baselines3 is optional (pip install -e ".[peers]"): imported where the peer is built
+
 ENV_ID = "highway-fast-v0"
 #: The env config group (``conf/env/``) of each env id the recipe may be trained on.
 ENV_GROUPS = {"highway-fast-v0": "highway_fast", "highway-v0": "highway"}
@@ -45,27 +57,14 @@ RECIPE = {
 }
 STEPS = int(2e4)  # model.learn(int(2e4))
 #: The env keys the SafeLane env config must give the same values as the stock env's config.
-MATCHED_KEYS = (
-    "lanes_count",
-    "vehicles_count",
-    "vehicles_density",
-    "duration",
-    "policy_frequency",
-    "simulation_frequency",
-    "action",
-)
+MATCHED_KEYS = (*TRAFFIC_KEYS, "action")
 
 
 def make_recipe_env(env_id: str = ENV_ID, fast_sim: bool = False):
     """The recipe's env: highway-env's ``gym.make(env_id)``, default config; ``fast_sim``: the
     same env on SafeLane's accelerated simulation, bit-identical to the stock one (:mod:`safelane.sim`)."""
-    import gymnasium as gym
-    import highway_env  # noqa: F401  (registers the envs)
-
     if not fast_sim:
         return gym.make(env_id)
-    from safelane.sim import make_highway
-
     return make_highway(env_id, fast_sim=True)
 
 
@@ -80,10 +79,6 @@ def safelane_env_config(env_id: str, stock_config: dict) -> dict:
     """SafeLane's env config that builds the stock env the recipe trained on: the env id's config
     group with the 5 meta-actions and highway-env's own (fixed target-speed) longitudinal control.
     Raises if a key of :data:`MATCHED_KEYS` differs from the stock env's."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
-    from safelane.env import highway_config
 
     conf = str(Path(__file__).resolve().parents[1] / "conf")
     overrides = [f"env={ENV_GROUPS[env_id]}", "env.actions=meta", "env.longitudinal=fixed"]
@@ -142,8 +137,6 @@ def train_peer(
 
 
 def main() -> None:
-    from safelane.cli import positive_int
-
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -161,7 +154,6 @@ def main() -> None:
         import stable_baselines3  # noqa: F401
     except ImportError:
         parser.exit(2, "error: the peer needs stable-baselines3: pip install -e '.[peers]'\n")
-    import torch
 
     torch.set_num_threads(1)  # batch-32 updates of a 256x256 MLP: threads only contend
     out = Path(args.out or f"outputs/peers/sb3_dqn/seed{args.seed}")

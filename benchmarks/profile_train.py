@@ -211,7 +211,11 @@ def cleanrl_update(parts, cfg, steps: int):
     q_network = copy.deepcopy(parts.actor.module[0].module)  # the bare nn.Module
     target_network = copy.deepcopy(q_network)
     optimizer = torch.optim.Adam(q_network.parameters(), lr=float(cfg.agent.lr))
-    gamma, tau, batch = float(cfg.agent.gamma), float(cfg.agent.tau), int(cfg.agent.batch_size)
+    gamma, tau, batch = (
+        float(cfg.agent.gamma),
+        float(cfg.agent.target_updater.tau),
+        int(cfg.agent.batch_size),
+    )
     capacity, shape = 10_000, parts.observation_shape
     observations, next_observations = torch.randn(capacity, *shape), torch.randn(capacity, *shape)
     actions = torch.randint(int(parts.env.action_spec.space.n), (capacity,))
@@ -265,7 +269,7 @@ def print_update_costs(cfg, stored_all_cfg, steps: int, runs: int, compile_loss:
             times[name].append(1e6 * (time.perf_counter() - start) / steps)
     print(
         f"\n### One update: batch {cfg.agent.batch_size}, replay {cfg.replay.kind}, network "
-        f"{cfg.agent.network._target_.rsplit('.', 1)[-1]}, {torch.get_num_threads()} thread(s); "
+        f"{cfg.agent.network.kind}, {torch.get_num_threads()} thread(s); "
         f"median of {runs} x {steps} updates"
     )
     print("| loop | µs per update | runs | ratio to CleanRL |")

@@ -1,12 +1,13 @@
 """The Double-DQN agent, built from TorchRL's components by small ``make_*`` functions.
 
-The Q-network is the one module that varies (``conf/agent/network/``: its ``_target_`` names a
-class of :data:`safelane.registry.NETWORKS`, built with plain arguments); the actor, exploration, loss, target updates and optimizer are TorchRL's.
+The Q-network is the one module that varies (``conf/agent/network/``: its ``kind`` names a class
+of :data:`safelane.registry.NETWORKS`, built with plain arguments); the actor, exploration, loss,
+target updates and optimizer are TorchRL's.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
@@ -15,30 +16,35 @@ from torchrl.data import TensorSpec
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, TargetNetUpdater
 
-from safelane.registry import NETWORKS
+from safelane.registry import NETWORKS, Registry
+from safelane.transforms._common import check_number
 from safelane.transforms.keys import OBSERVATION
 
-#: ``agent.target_update``: Polyak averaging every update, or a copy every ``hard_update_interval``.
-TARGET_UPDATERS: dict[str, Callable[[Mapping[str, Any], DQNLoss], TargetNetUpdater]] = {
-    "soft": lambda cfg, loss: SoftUpdate(loss, tau=float(cfg["tau"])),
-    "hard": lambda cfg, loss: HardUpdate(
-        loss, value_network_update_interval=int(cfg["hard_update_interval"])
-    ),
-}
-#: The key each target updater reads, and its range: (key, ok, allowed, integer).
-TARGET_UPDATER_SETTINGS = {
-    "soft": ("tau", lambda v: 0 < v <= 1, "in (0, 1]", False),
-    "hard": ("hard_update_interval", lambda v: v >= 1, ">= 1", True),
-}
+
+def soft_update(loss: DQNLoss | None, tau: float) -> SoftUpdate | None:
+    """Polyak averaging of the target network every update: ``target += tau (online - target)``.
+    ``loss=None`` checks the settings only (the config check, before anything is built)."""
+    tau = check_number("tau", tau, lambda v: 0 < v <= 1, "in (0, 1]")
+    return None if loss is None else SoftUpdate(loss, tau=tau)
+
+
+def hard_update(loss: DQNLoss | None, interval: int) -> HardUpdate | None:
+    """A copy of the online network every ``interval`` updates (``loss=None``: a check only)."""
+    interval = check_number("interval", interval, lambda v: v >= 1, ">= 1", integer=True)
+    return None if loss is None else HardUpdate(loss, value_network_update_interval=interval)
+
+
+#: ``agent.target_updater.kind`` (``conf/agent/target_updater/``): TorchRL's target updaters.
+TARGET_UPDATERS = Registry("agent.target_updater", {"soft": soft_update, "hard": hard_update})
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")  # DQNLoss's loss_function
 
 
 def make_q_network(
     network_cfg: Mapping[str, Any], observation_shape: Sequence[int], num_actions: int
 ) -> torch.nn.Module:
-    """The ``agent.network`` config's registered class (``_target_``), for this observation and
-    action count; a ``ValueError`` names the bad key (an unregistered class, a nested
-    ``_target_``, the network's own argument checks)."""
+    """The ``agent.network`` config's registered class (``kind``), for this observation and
+    action count; a ``ValueError`` names the bad key (an unregistered class, a nested mapping
+    with Hydra keys, the network's own argument checks)."""
     return NETWORKS.build(
         network_cfg, observation_shape=tuple(observation_shape), num_actions=int(num_actions)
     )
@@ -89,8 +95,8 @@ def make_loss(agent_cfg: Mapping[str, Any], actor, action_spec: TensorSpec) -> D
 
 
 def make_target_updater(agent_cfg: Mapping[str, Any], loss: DQNLoss) -> TargetNetUpdater:
-    """``SoftUpdate(tau)`` or ``HardUpdate(interval)``, as ``agent.target_update`` says."""
-    return TARGET_UPDATERS[agent_cfg["target_update"]](agent_cfg, loss)
+    """``SoftUpdate(tau)`` or ``HardUpdate(interval)``, as ``agent.target_updater`` says."""
+    return TARGET_UPDATERS.build(agent_cfg["target_updater"], loss=loss)
 
 
 def make_optimizer(agent_cfg: Mapping[str, Any], loss: DQNLoss) -> torch.optim.Optimizer:

@@ -42,7 +42,7 @@ from safelane.transforms._common import check_number
 from safelane.validation import ConfigError, check_loaded_bounds, validate_agent_config
 
 FORMAT = "safelane-agent"
-FORMAT_VERSION = 2  # 1: SafeLane 0.1's single pickled checkpoint file
+FORMAT_VERSION = 3  # 1: SafeLane 0.1's single pickled file; 2: components named by _target_
 _NAME = re.compile(r"^checkpoint_(\d+)\.pt$")
 CONVERT_HINT = "python -m safelane.convert_checkpoint"
 #: An agent file is ~0.6 MB (the paper's MLP): a larger file is refused before it is read.
@@ -299,9 +299,9 @@ def _check_entries(state: Mapping, path: Path) -> None:
         _check(isinstance(config.get(group), Mapping), path, f"config.{group} is missing")
     _check(
         isinstance(config["agent"].get("network"), Mapping)
-        and isinstance(config["agent"]["network"].get("_target_"), str),
+        and isinstance(config["agent"]["network"].get("kind"), str),
         path,
-        "config.agent.network is missing",
+        "config.agent.network is missing or names no kind",
     )
     shape = state["observation_shape"]
     _check(

@@ -1,6 +1,10 @@
-"""Convert a SafeLane 0.1 checkpoint (one pickled file) into a safe agent file.
+"""Convert an older SafeLane agent file into today's format.
 
     python -m safelane.convert_checkpoint OLD.pt [NEW.pt]
+
+Format 2 files (components named by ``_target_``) load without unpickling anything
+(``weights_only=True``); only their config is rewritten, to name every component by ``kind``.
+SafeLane 0.1 checkpoints (one pickled file) are converted as below.
 
 Loading the old file runs pickle, which can execute code: convert only files you trust (your own
 runs). The new file (default: ``OLD.agent.pt`` beside it) holds the agent only (weights, target
@@ -16,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import pickle
 import sys
 from pathlib import Path
 
@@ -25,7 +30,38 @@ from torchrl.data import OneHot
 from safelane.agent import make_actor, make_loss
 from safelane.checkpoint import FORMAT, FORMAT_VERSION, CheckpointError, write_atomically
 
-_MLP = "safelane.networks.MLPQNetwork"
+#: Format 2's ``_target_`` names of SafeLane's own classes, and their ``kind`` today.
+_KINDS = {
+    "safelane.networks.MLPQNetwork": "mlp",
+    "safelane.networks.EgoAttentionQNetwork": "ego_attention",
+    "safelane.transforms.SafetyShield": "ttc",
+}
+
+
+def _kind(entry: dict) -> dict:
+    """``{"_target_": name, **settings}`` -> ``{"kind": kind, **settings}`` (a user's class keeps
+    its registered name, which was its ``_target_``); ``{}`` -> ``{"kind": "none"}``."""
+    entry = dict(entry)
+    if "_target_" in entry:
+        name = entry.pop("_target_")
+        return {"kind": _KINDS.get(name, name), **entry}
+    return entry if entry else {"kind": "none"}
+
+
+def upgrade_config(config: dict) -> dict:
+    """A format 2 config in today's layout: every component named by ``kind``."""
+    config = copy.deepcopy(config)
+    agent = config["agent"]
+    agent["network"] = _kind(agent["network"])
+    config["shield"] = _kind(config.get("shield") or {})
+    config["reward"] = {"kind": "safety", **config["reward"]}
+    if "target_update" in agent:
+        kind = agent.pop("target_update")
+        tau, interval = agent.pop("tau", None), agent.pop("hard_update_interval", None)
+        agent["target_updater"] = (
+            {"kind": "soft", "tau": tau} if kind == "soft" else {"kind": kind, "interval": interval}
+        )
+    return config
 
 
 def convert_config(old: dict) -> dict:
@@ -37,7 +73,7 @@ def convert_config(old: dict) -> dict:
         config["greedy_eval"] = config.pop("eval")
     agent = config["agent"]
     if "network" not in agent:
-        agent["network"] = {"_target_": _MLP, "hidden_sizes": list(agent.pop("hidden_sizes"))}
+        agent["network"] = {"kind": "mlp", "hidden_sizes": list(agent.pop("hidden_sizes"))}
     config.setdefault("shield", {})
     env = config["env"]
     env.setdefault("longitudinal", "fixed")  # 0.1 agents held a constant target speed
@@ -46,7 +82,7 @@ def convert_config(old: dict) -> dict:
         "observation_scales",
         {"x_scale": 100.0, "y_scale": 4.0 * int(env["lanes_count"]), "speed_scale": 40.0},
     )
-    return config
+    return upgrade_config(config)
 
 
 def _by_order(new: dict, old: dict, what: str) -> dict:
@@ -63,12 +99,30 @@ def _by_order(new: dict, old: dict, what: str) -> dict:
     return out
 
 
+def upgrade(state: dict, new_path: Path) -> Path:
+    """A format 2 agent file (already loaded without unpickling) with today's config."""
+    agent = dict(state, config=upgrade_config(state["config"]), format_version=FORMAT_VERSION)
+    write_atomically(new_path, lambda f: torch.save(agent, f))
+    return new_path
+
+
 def convert(old_path: Path, new_path: Path) -> Path:
+    try:
+        state = torch.load(old_path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError:  # a 0.1 checkpoint: pickled objects
+        state = None
+    if isinstance(state, dict) and state.get("format") == FORMAT:
+        if state.get("format_version") == FORMAT_VERSION:
+            raise CheckpointError(f"checkpoint {old_path} is already in today's format")
+        if state.get("format_version") != 2:
+            raise CheckpointError(
+                f"checkpoint {old_path} has format version {state.get('format_version')!r}: "
+                f"only 2 converts to {FORMAT_VERSION}"
+            )
+        return upgrade(state, new_path)
     old = torch.load(old_path, map_location="cpu", weights_only=False)  # trusted by the user
     if not isinstance(old, dict) or not {"config", "actor", "loss_module"} <= old.keys():
         raise CheckpointError(f"checkpoint {old_path} is not a SafeLane 0.1 checkpoint")
-    if old.get("format") == FORMAT:
-        raise CheckpointError(f"checkpoint {old_path} is already a safe agent file")
     config = convert_config(old["config"])
     shape = (
         int(config["env"]["observation_vehicles"]),

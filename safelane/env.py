@@ -20,7 +20,7 @@ from torchrl.envs import (  # noqa: E402
     TransformedEnv,
 )
 
-from safelane.registry import SHIELDS  # noqa: E402
+from safelane.registry import SHIELDS, Registry  # noqa: E402
 from safelane.sim import make_highway  # noqa: E402
 from safelane.torchrl_access import refresh_action_mask  # noqa: E402
 from safelane.transforms import (  # noqa: E402
@@ -34,6 +34,16 @@ from safelane.transforms import (  # noqa: E402
 from safelane.transforms.keys import OBSERVATION  # noqa: E402
 
 ENV_IDS = ("highway-v0", "highway-fast-v0")
+#: The env keys that make a stock env's traffic: what ``evaluate.py``'s named scenarios and
+#: ``load_env(scenario=...)`` fix to the stock env's values, and the SB3 peer's env must match.
+TRAFFIC_KEYS = (
+    "lanes_count",
+    "vehicles_count",
+    "vehicles_density",
+    "duration",
+    "policy_frequency",
+    "simulation_frequency",
+)
 #: ``env.actions`` -> highway-env's action config. ``lateral``: the paper's 3 actions (0 = change to
 #: the left lane, 1 = keep lane, 2 = change to the right lane; the speed as ``env.longitudinal``
 #: says). ``meta``: highway-env's 5 meta-actions (the lateral ones, then faster, slower).
@@ -114,12 +124,21 @@ def make_base_env(env_cfg: Mapping[str, Any], device: str = "cpu", gym_env=None)
     return env.set_info_dict_reader(HighwayInfoReader())
 
 
-def make_reward(reward_cfg: Mapping[str, Any]) -> AdaptiveSafetyReward:
-    """The reward transform of a ``reward`` config group entry (every key but ``name`` is a kwarg)."""
-    kwargs = {key: value for key, value in dict(reward_cfg).items() if key != "name"}
+def safety_reward(**kwargs: Any) -> AdaptiveSafetyReward:
     if "speed_range" in kwargs:
         kwargs["speed_range"] = tuple(kwargs["speed_range"])
     return AdaptiveSafetyReward(**kwargs)
+
+
+#: ``reward.kind``: the reward transforms (``conf/reward/``'s presets all use ``safety``).
+REWARDS = Registry("reward", {"safety": safety_reward})
+#: ``reward.name``: the preset's label (``adaptive``, ``static``...): in reports, not an argument.
+REWARD_LABEL = "name"
+
+
+def make_reward(reward_cfg: Mapping[str, Any]) -> AdaptiveSafetyReward:
+    """The reward transform of a ``reward`` config group entry (``kind`` and its arguments)."""
+    return REWARDS.build({k: v for k, v in dict(reward_cfg).items() if k != REWARD_LABEL})
 
 
 def make_transforms(
@@ -142,7 +161,7 @@ def make_transforms(
             step_duration=step_duration(env_cfg),
         ),
     ]
-    if shield_cfg and shield_cfg.get("_target_"):
+    if SHIELDS.enabled(shield_cfg):
         shield = SHIELDS.build(
             shield_cfg, lanes_count=lanes, num_actions=num_actions(env_cfg["actions"])
         )

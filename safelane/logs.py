@@ -12,8 +12,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import Logger, get_logger
 
-#: ``logger.kind``: TorchRL's loggers (``get_logger``), or none.
-LOGGER_KINDS = ("csv", "tensorboard", "wandb", "none")
+from safelane.registry import Registry
 
 
 class LogWriteError(RuntimeError):
@@ -121,14 +120,28 @@ class RunLogs:
                 file.close()
 
 
+def _torchrl_logger(kind: str):
+    def build(cfg: DictConfig, run_dir: Path) -> Logger:
+        kwargs = {}
+        if kind == "wandb":
+            kwargs["wandb_kwargs"] = {
+                "project": cfg.logger.project,
+                "config": OmegaConf.to_container(cfg),
+            }
+        return get_logger(kind, logger_name=str(run_dir), experiment_name="logs", **kwargs)
+
+    return build
+
+
+#: ``logger.kind``: TorchRL's loggers (``get_logger``), or none.
+LOGGERS = Registry(
+    "logger",
+    {kind: _torchrl_logger(kind) for kind in ("csv", "tensorboard", "wandb")},
+    optional=True,
+)
+
+
 def make_logger(cfg: DictConfig, run_dir: Path) -> Logger | None:
-    kind = cfg.logger.kind
-    if kind == "none":
+    if not LOGGERS.enabled(cfg.logger):
         return None
-    kwargs = {}
-    if kind == "wandb":
-        kwargs["wandb_kwargs"] = {
-            "project": cfg.logger.project,
-            "config": OmegaConf.to_container(cfg),
-        }
-    return get_logger(kind, logger_name=str(run_dir), experiment_name="logs", **kwargs)
+    return LOGGERS.get(cfg.logger.kind)(cfg, run_dir)

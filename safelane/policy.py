@@ -19,7 +19,7 @@ from torchrl.modules import QValueActor
 
 from safelane.agent import make_actor
 from safelane.checkpoint import AgentFile, CheckpointError, load_agent
-from safelane.env import make_env, num_actions
+from safelane.env import TRAFFIC_KEYS, make_env, num_actions
 from safelane.registry import SHIELDS
 from safelane.transforms._common import check_number
 from safelane.validation import ConfigError, check_loaded_bounds, validate_env
@@ -27,14 +27,6 @@ from safelane.validation import ConfigError, check_loaded_bounds, validate_env
 #: ``load_env(scenario=...)``: stock highway-env's own traffic of each env id (its
 #: ``default_config``), the keys ``evaluate.py``'s named scenarios fix (``conf/eval/default.yaml``).
 SCENARIO_ENVS = {"highway-v0": HighwayEnv, "highway-fast-v0": HighwayEnvFast}
-SCENARIO_KEYS = (
-    "lanes_count",
-    "vehicles_count",
-    "vehicles_density",
-    "duration",
-    "policy_frequency",
-    "simulation_frequency",
-)
 
 
 #: Env keys that make the agent's observation or action set: ``load_env`` keeps the agent's own.
@@ -54,8 +46,8 @@ def _agent(agent: str | Path | AgentFile) -> AgentFile:
 
 def shield_mask_key(config: Mapping[str, Any]) -> str | None:
     """The action-mask key of the shield an agent's config carries (None: no shield)."""
-    shield = config.get("shield") or {}
-    if not shield:
+    shield = config.get("shield")
+    if not SHIELDS.enabled(shield):
         return None
     env = config["env"]
     return SHIELDS.build(
@@ -124,7 +116,7 @@ def load_env(
                 f"scenario={scenario!r} is unknown: must be one of {list(SCENARIO_ENVS)}"
             )
         stock = SCENARIO_ENVS[scenario].default_config()
-        env_cfg.update(id=scenario, **{key: stock[key] for key in SCENARIO_KEYS})
+        env_cfg.update(id=scenario, **{key: stock[key] for key in TRAFFIC_KEYS})
     unknown = sorted(set(env_overrides) - set(env_cfg))
     if unknown:
         raise ConfigError(f"env.{unknown[0]} is not a known key: env takes {sorted(env_cfg)}")

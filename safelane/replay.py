@@ -13,6 +13,8 @@ from torchrl.data import (
 )
 from torchrl.data.replay_buffers.scheduler import LinearScheduler
 
+from safelane.registry import Registry
+
 #: Where the replay priority |TD error| is written before the buffer's priorities are updated.
 PRIORITY_KEY = "td_error_abs"
 
@@ -33,7 +35,9 @@ def make_uniform_buffer(replay_cfg: Mapping[str, Any], storage, batch_size: int)
 
 
 #: ``replay.kind``: prioritized experience replay (PER) or uniform sampling.
-REPLAY_BUFFERS = {"prioritized": make_prioritized_buffer, "uniform": make_uniform_buffer}
+REPLAY_BUFFERS = Registry(
+    "replay", {"prioritized": make_prioritized_buffer, "uniform": make_uniform_buffer}
+)
 
 #: ``replay.store``: which keys of a collected step the buffer keeps. ``loss``: the ones the loss
 #: reads (its ``in_keys``: observations, action, reward, done flags, the shield's masks), which
@@ -50,7 +54,7 @@ def stored_keys(replay_cfg: Mapping[str, Any], loss_module) -> list | None:
 
 def make_replay_buffer(replay_cfg: Mapping[str, Any], batch_size: int) -> TensorDictReplayBuffer:
     storage = LazyTensorStorage(int(replay_cfg["capacity"]))
-    return REPLAY_BUFFERS[replay_cfg["kind"]](replay_cfg, storage, batch_size)
+    return REPLAY_BUFFERS.get(replay_cfg["kind"])(replay_cfg, storage, batch_size)
 
 
 def make_beta_schedule(

@@ -20,7 +20,6 @@ import torch
 
 from safelane.agent import (
     LOSS_FUNCTIONS,
-    TARGET_UPDATER_SETTINGS,
     TARGET_UPDATERS,
     make_q_network,
 )
@@ -29,10 +28,11 @@ from safelane.env import (
     ENV_IDS,
     FEATURES_SET_BY_ENV,
     LONGITUDINAL,
+    REWARD_LABEL,
     make_reward,
     num_actions,
 )
-from safelane.logs import LOGGER_KINDS
+from safelane.logs import LOGGERS
 from safelane.registry import HYDRA_KEYS, NETWORKS, SHIELDS
 from safelane.replay import REPLAY_BUFFERS, REPLAY_STORE
 from safelane.transforms import (
@@ -69,8 +69,6 @@ MAX_DEPTH, MAX_ITEMS, MAX_STRING, MAX_NODES = 8, 64, 1000, 10_000
 PATH_NAME_KEYS = ("experiment_name",)
 NAME = re.compile(r"[A-Za-z0-9._-]+")
 MAX_NAME_LENGTH = 100
-#: The only places a loaded config may name a class (a registered one, :mod:`safelane.registry`).
-TARGET_SLOTS = ("agent.network._target_", "shield._target_")
 
 
 class ConfigError(ValueError):
@@ -107,6 +105,16 @@ def _choice(cfg, key: str, choices) -> Any:
     return value
 
 
+def _kind(cfg, slot: str, registry) -> str:
+    """The registered ``<slot>.kind`` of a slot whose settings its builder checks itself."""
+    kind = _get(cfg, f"{slot}.kind")
+    if kind not in registry:
+        raise ConfigError(
+            f"{slot}.kind={reprlib.repr(kind)} is unknown: must be one of {registry.names()}"
+        )
+    return kind
+
+
 def arguments(callable_, exclude=()) -> list[str]:
     """The keyword arguments a constructor takes: the keys its config group may hold."""
     return [
@@ -138,7 +146,7 @@ def _build(prefix: str, allowed: list[str], settings: Mapping[str, Any], build: 
 
 
 def reward_settings() -> list[str]:
-    return ["name", *arguments(AdaptiveSafetyReward)]
+    return ["kind", REWARD_LABEL, *arguments(AdaptiveSafetyReward)]
 
 
 def feature_settings() -> list[str]:
@@ -221,9 +229,14 @@ def validate_agent(cfg: Mapping[str, Any]) -> None:
     _number(cfg, "agent.batch_size", lambda v: v >= 1, ">= 1", integer=True)
     _number(cfg, "agent.max_grad_norm", lambda v: v > 0, "> 0")
     _choice(cfg, "agent.loss_function", LOSS_FUNCTIONS)
-    target = _choice(cfg, "agent.target_update", TARGET_UPDATERS)
-    key, ok, allowed, integer = TARGET_UPDATER_SETTINGS[target]
-    _number(cfg, f"agent.{key}", ok, allowed, integer=integer)
+    updater = _get(cfg, "agent.target_updater")
+    updater_fn, settings = _resolve(TARGET_UPDATERS, "agent.target_updater.", updater)
+    _build(
+        "agent.target_updater.",
+        ["kind", *arguments(updater_fn, exclude=("loss",))],
+        updater,
+        lambda: updater_fn(loss=None, **settings),  # checks the settings, builds nothing
+    )
     eps_start = _number(cfg, "agent.eps_start", lambda v: 0 <= v <= 1, "in [0, 1]")
     _number(
         cfg, "agent.eps_end", lambda v: 0 <= v <= eps_start, f"in [0, agent.eps_start={eps_start}]"
@@ -243,7 +256,7 @@ def validate_agent(cfg: Mapping[str, Any]) -> None:
                 f"agent.network.{key}={value!r} is out of range: at most {MAX_LAYERS} layers "
                 f"of at most {MAX_WIDTH} units"
             )
-    allowed = ["_target_", *arguments(network_class, exclude=("observation_shape", "num_actions"))]
+    allowed = ["kind", *arguments(network_class, exclude=("observation_shape", "num_actions"))]
     with torch.device("meta"):  # checks the arguments and counts parameters, allocating nothing
         built = _build(
             "agent.network.",
@@ -258,8 +271,8 @@ def validate_agent(cfg: Mapping[str, Any]) -> None:
         )
 
 
-def _resolve(registry, prefix: str, settings: Any) -> tuple[type, dict]:
-    """The registered class and plain arguments of a ``_target_`` entry (:mod:`safelane.registry`):
+def _resolve(registry, prefix: str, settings: Any) -> tuple[Any, dict]:
+    """The registered entry and plain arguments of a ``kind`` entry (:mod:`safelane.registry`):
     never an import, never a nested build."""
     try:
         return registry.resolve(settings)
@@ -268,13 +281,13 @@ def _resolve(registry, prefix: str, settings: Any) -> tuple[type, dict]:
 
 
 def validate_shield(cfg: Mapping[str, Any]) -> None:
-    """No shield (an empty group), or a registered transform class (``_target_``) and its
+    """No shield (``kind: none``), or a registered transform class (``kind``) and its
     arguments."""
-    shield = cfg.get("shield") or {}
-    if not shield:
-        return
+    shield = _get(cfg, "shield")
     shield_class, kwargs = _resolve(SHIELDS, "shield.", shield)
-    allowed = ["_target_", *arguments(shield_class, exclude=("lanes_count", "num_actions"))]
+    if shield_class is None:
+        return
+    allowed = ["kind", *arguments(shield_class, exclude=("lanes_count", "num_actions"))]
     lanes, actions = int(_get(cfg, "env.lanes_count")), num_actions(_get(cfg, "env.actions"))
     _build(
         "shield.",
@@ -312,8 +325,10 @@ def check_loaded_bounds(cfg: Mapping[str, Any]) -> None:
                 name = f"{where}.{key}" if where else str(key)
                 if not isinstance(key, str):
                     raise ConfigError(f"{where}: key {key!r} is not a string")
-                if key in HYDRA_KEYS and name not in TARGET_SLOTS:
-                    raise ConfigError(f"{name}: a {key!r} is allowed only in {list(TARGET_SLOTS)}")
+                if key in HYDRA_KEYS:  # components are named by kind, in SafeLane's registries
+                    raise ConfigError(
+                        f"{name}: Hydra's {key!r} is not allowed in a SafeLane config"
+                    )
                 walk(item, name, depth + 1)
         elif not isinstance(value, (str, int, float, bool, type(None))):
             raise ConfigError(f"{where}={value!r} is not a plain value")
@@ -359,7 +374,7 @@ def validate_train_config(cfg: Mapping[str, Any]) -> None:
     validate_path_names(cfg)
     validate_agent_config(cfg)
 
-    kind = _choice(cfg, "replay.kind", REPLAY_BUFFERS)
+    kind = _kind(cfg, "replay", REPLAY_BUFFERS)
     _choice(cfg, "replay.store", REPLAY_STORE)
     batch = _get(cfg, "agent.batch_size")
     _number(
@@ -410,7 +425,7 @@ def validate_train_config(cfg: Mapping[str, Any]) -> None:
     _number(cfg, "checkpoint.interval_frames", lambda v: v >= 1, ">= 1", integer=True)
     _number(cfg, "checkpoint.keep", lambda v: v >= 1, ">= 1", integer=True)
     _number(cfg, "threads", lambda v: v >= 0, ">= 0 (0: torch's default)", integer=True)
-    _choice(cfg, "logger.kind", LOGGER_KINDS)
+    _kind(cfg, "logger", LOGGERS)
 
 
 def validate_path_names(cfg: Mapping[str, Any]) -> None:

@@ -16,22 +16,22 @@ OBS = (1, 4)  # observation rows x features
 
 def agent_cfg(**overrides):
     cfg = dict(
-        network={"_target_": "safelane.networks.MLPQNetwork", "hidden_sizes": [8, 8]},
+        network={"kind": "mlp", "hidden_sizes": [8, 8]},
         gamma=0.9,
         lr=1e-3,
         batch_size=16,
         loss_function="l2",
         double_dqn=True,
         max_grad_norm=1.0,
-        target_update="soft",
-        tau=0.1,
-        hard_update_interval=10,
+        target_updater={"kind": "soft", "tau": 0.1},
         eps_start=1.0,
         eps_end=0.05,
         eps_decay_frames=100,
     )
     if "hidden_sizes" in overrides:
         cfg["network"]["hidden_sizes"] = overrides.pop("hidden_sizes")
+    if "tau" in overrides:
+        cfg["target_updater"]["tau"] = overrides.pop("tau")
     cfg.update(overrides)
     return OmegaConf.create(cfg)
 
@@ -81,7 +81,7 @@ def test_double_dqn_target_uses_online_argmax_and_target_value():
         # target network: Q_target(s) = [3, 1, 2] s  (its own argmax would be action 0)
         weight.copy_(torch.tensor([[3.0], [1.0], [2.0]]))
         bias.zero_()
-    make_target_updater(agent_cfg(target_update="hard", hard_update_interval=1), loss).step()
+    make_target_updater(agent_cfg(target_updater={"kind": "hard", "interval": 1}), loss).step()
     with torch.no_grad():
         # online network: Q(s) = [1, 2, 5] s  (its argmax at s' = 1 is action 2)
         weight.copy_(torch.tensor([[1.0], [2.0], [5.0]]))
@@ -201,15 +201,23 @@ def test_uniform_buffer_has_no_priorities():
     update_priorities(rb, sample)  # a no-op
 
 
-def test_unknown_choices_are_rejected_from_the_owners_lists(compose_config):
+def test_unknown_kinds_are_rejected_from_the_registries(compose_config):
+    """Every component slot names its choice by ``kind``, checked against the slot's registry."""
     from safelane.agent import TARGET_UPDATERS
+    from safelane.env import REWARDS
+    from safelane.logs import LOGGERS
+    from safelane.registry import NETWORKS, SHIELDS
     from safelane.replay import REPLAY_BUFFERS
     from safelane.validation import ConfigError, validate_train_config
 
-    for override, owner in [
-        ("replay.kind=lifo", REPLAY_BUFFERS),
-        ("agent.target_update=polyak", TARGET_UPDATERS),
+    for slot, registry in [
+        ("replay", REPLAY_BUFFERS),
+        ("agent.target_updater", TARGET_UPDATERS),
+        ("agent.network", NETWORKS),
+        ("shield", SHIELDS),
+        ("reward", REWARDS),
+        ("logger", LOGGERS),
     ]:
-        with pytest.raises(ConfigError, match=override.split("=")[0]) as error:
-            validate_train_config(compose_config(override))
-        assert str(list(owner)) in str(error.value)  # the allowed values come from the owner
+        with pytest.raises(ConfigError, match=f"^{slot}.kind='lifo'") as error:
+            validate_train_config(compose_config(f"{slot}.kind=lifo"))
+        assert str(registry.names()) in str(error.value)  # the choices come from the registry

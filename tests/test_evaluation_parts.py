@@ -302,7 +302,7 @@ def test_rule_baselines_under_a_shield_never_take_a_masked_action(compose_config
     ]
     assert [r.config["shield"] is None for r in rules] == [True] * 3 + [False] * 2
     assert rules[-1].config["shield"] == ttc["shield"]
-    assert len(rule_agents(["mobil"], [shielded_agent], shield={})) == 1  # shield=none
+    assert len(rule_agents(["mobil"], [shielded_agent], shield={"kind": "none"})) == 1
 
     # live: "always change to the left" reaches the leftmost lane, where the shield masks it
     env_cfg = {**ttc["env"], "id": "highway-fast-v0", "vehicles_count": 20, "duration": 15}
@@ -345,7 +345,7 @@ def test_an_agent_whose_shield_reads_other_feature_settings_is_refused(compose_c
 
     cfg = OmegaConf.to_container(compose_config("experiment=smoke"), resolve=True)
     check_features(Agent("plain", 0, cfg), {"ttc_horizon": 5.0})  # no shield: fine
-    cfg["shield"] = {"_target_": "test_structure.NeverLeft"}
+    cfg["shield"] = {"kind": "test_structure.NeverLeft"}
     shielded = Agent("shielded", 0, cfg)
     check_features(shielded, {"ttc_horizon": cfg["env"]["features"]["ttc_horizon"]})
     with pytest.raises(EvaluationError, match=r"action shield.*\['ttc_horizon'\]"):

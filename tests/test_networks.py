@@ -124,13 +124,13 @@ def test_a_linear_output_head_is_allowed():
 
 def test_the_config_defaults_are_the_constructors_and_rl_agents(compose_config):
     network = compose_config("agent/network=attention").agent.network
-    assert network._target_ == "safelane.networks.EgoAttentionQNetwork"
+    assert network.kind == "ego_attention"
     defaults = {
         name: p.default
         for name, p in inspect.signature(EgoAttentionQNetwork).parameters.items()
         if p.default is not p.empty
     }
-    assert {k: v for k, v in network.items() if k != "_target_"} == {
+    assert {k: v for k, v in network.items() if k != "kind"} == {
         k: list(v) if isinstance(v, tuple) else v for k, v in defaults.items()
     }
     # rl-agents' scripts/configs/HighwayEnv/agents/DQNAgent/ego_attention.json
@@ -166,7 +166,7 @@ def test_train_load_policy_and_evaluate_with_the_attention_network(tmp_path):
     assert out.returncode == 0, out.stderr
     path = run_dir / "checkpoints" / "checkpoint_60.pt"
     agent = load_agent(path)
-    assert agent.config["agent"]["network"]["_target_"].endswith("EgoAttentionQNetwork")
+    assert agent.config["agent"]["network"]["kind"] == "ego_attention"
     policy = load_policy(path)
     assert isinstance(policy.module[0].module, EgoAttentionQNetwork)
     env = make_env(agent.config["env"], agent.config["reward"], agent.config["metrics"], seed=7)

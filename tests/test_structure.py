@@ -302,14 +302,14 @@ def test_a_new_network_and_a_shield_plug_in_by_config(compose_config, registered
 
     cfg = compose_config("experiment=smoke", "agent.eps_start=1.0")
     OmegaConf.set_struct(cfg, False)
-    cfg.agent.network = {"_target_": "test_structure.LinearQNetwork", "bias": False}
-    cfg.shield = {"_target_": "test_structure.NeverLeft"}
+    cfg.agent.network = {"kind": "test_structure.LinearQNetwork", "bias": False}
+    cfg.shield = {"kind": "test_structure.NeverLeft"}
     assert registered == ("test_structure.LinearQNetwork", "test_structure.NeverLeft")
     validate_train_config(cfg)
-    cfg.agent.network._target_ = "test_structure.torch.nn.Identity"  # importable, not registered
-    with pytest.raises(ConfigError, match="is not a registered agent.network class"):
+    cfg.agent.network.kind = "test_structure.torch.nn.Identity"  # importable, not registered
+    with pytest.raises(ConfigError, match="is not a registered agent.network"):
         validate_train_config(cfg)
-    cfg.agent.network._target_ = "test_structure.LinearQNetwork"
+    cfg.agent.network.kind = "test_structure.LinearQNetwork"
     parts = make_parts(cfg)
     assert isinstance(parts.actor.module[0].module, LinearQNetwork)
     rollout = parts.env.rollout(30, parts.policy)  # epsilon 1: uniformly random among allowed

@@ -1,6 +1,8 @@
 # Double DQN (the paper's settings where it gives them).
 defaults:
   - network: mlp           # the Q-network: conf/agent/network/<name>.yaml (agent/network=...)
+  - target_updater: soft   # conf/agent/target_updater/<name>.yaml (agent/target_updater=hard)
+  - _self_
 
 gamma: 0.99
 lr: 1.0e-3
@@ -8,9 +10,6 @@ batch_size: 64
 loss_function: l2          # the paper's squared error
 double_dqn: true
 max_grad_norm: 10.0        # gradient-norm clipping
-target_update: soft        # soft: SoftUpdate(tau) every update; hard: HardUpdate(interval)
-tau: 0.005
-hard_update_interval: 500  # [updates], for target_update: hard
 eps_start: 1.0             # epsilon-greedy, linear decay per frame the policy collects after the warm-up
 eps_end: 0.05
 eps_decay_frames: 5000

@@ -3,7 +3,6 @@
 defaults:
   - override /reward: static
   - override /replay: uniform
+  - override /agent/target_updater: hard
 
 experiment_name: baseline
-agent:
-  target_update: hard

@@ -3,8 +3,8 @@
 defaults:
   - override /reward: adaptive
   - override /replay: prioritized
+  - override /agent/target_updater: soft
 
 experiment_name: full
 agent:
   double_dqn: true
-  target_update: soft

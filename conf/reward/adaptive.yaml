@@ -1,5 +1,6 @@
 # SafeLane's adaptive safety reward (AdaptiveSafetyReward's arguments; weights are magnitudes >= 0).
-name: adaptive
+kind: safety                # AdaptiveSafetyReward (safelane.env.REWARDS)
+name: adaptive              # the preset's label in reports
 progress_weight: 1.0        # R_progress: forward speed mapped from speed_range to [0, 1]
 speed_range: [20.0, 30.0]   # [m/s]
 collision_penalty: 5.0      # R_safety: a collision

@@ -1,6 +1,6 @@
 # SafetyShield (safelane/transforms/shield.py): masks a lane change into a short gap or off the
 # road, and FASTER (meta actions) behind a close leader; keep-lane is never masked.
-_target_: safelane.transforms.SafetyShield
+kind: ttc   # safelane.transforms.SafetyShield (safelane.registry.SHIELDS)
 min_front_ttc: 3.0      # [s] the target lane's leader (a car alongside counts, TTC 0)
 min_front_headway: 0.5  # [s] gap to that leader over the ego's speed
 min_rear_ttc: 3.0       # [s] the target lane's follower

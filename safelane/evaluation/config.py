@@ -10,7 +10,7 @@ from typing import Any
 
 import yaml
 
-from safelane.env import ENV_IDS
+from safelane.env import ENV_IDS, TRAFFIC_KEYS
 from safelane.evaluation.errors import EvaluationError
 from safelane.evaluation.peers import validate_peers
 from safelane.evaluation.policies import RULE_POLICY_CLASSES
@@ -23,15 +23,7 @@ GRID = "grid"  # the ``scenario`` column of a density x lanes grid cell's episod
 
 #: The env keys a named scenario (``eval.scenarios.<name>``) fixes, all of them: the stock env id
 #: and its traffic. Every other env key (action set, observation, safety features) is the agent's.
-SCENARIO_KEYS = (
-    "id",
-    "lanes_count",
-    "vehicles_count",
-    "vehicles_density",
-    "duration",
-    "policy_frequency",
-    "simulation_frequency",
-)
+SCENARIO_KEYS = ("id", *TRAFFIC_KEYS)
 
 
 #: The plots an evaluation writes beside ``report.md`` and ``episodes.csv``.
@@ -265,8 +257,8 @@ def validate_video(cfg: Mapping[str, Any]) -> None:
 def validate_rule_shield(cfg: Mapping[str, Any]) -> None:
     """``shield@rule_shield=<name>``: a registered shield (:mod:`safelane.registry`) with its own
     arguments, and a rule baseline that acts through the env's actions."""
-    shield = cfg.get("rule_shield") or {}
-    if not shield:
+    shield = cfg.get("rule_shield")
+    if not SHIELDS.enabled(shield):
         return
     try:
         shield_class, settings = SHIELDS.resolve(shield)

@@ -34,6 +34,7 @@ from safelane.evaluation.peers import PeerPolicy, load_model, peer_group, read_p
 from safelane.evaluation.policies import RULE_POLICY_CLASSES, ShieldedRulePolicy
 from safelane.evaluation.video import make_video_env, video_name
 from safelane.policy import build_actor
+from safelane.registry import SHIELDS
 from safelane.rollout import greedy_episode
 from safelane.validation import ConfigError, check_env_bounds
 
@@ -186,7 +187,7 @@ def rule_agents(
     """Rule-based baselines, one per policy and distinct training env among ``trained`` (after
     ``eval.env_overrides``); with several envs, each is named by the env keys that differ.
 
-    With an action ``shield`` (a ``conf/shield/`` config with a ``_target_``), every policy that
+    With an action ``shield`` (a ``conf/shield/`` config of a ``kind`` but ``none``), every policy that
     acts through the env's actions is also evaluated under it, as ``rule_<policy>+shield``
     (``idm_mobil`` drives itself: no shield can mask it)."""
     envs: dict[str, tuple[dict, Agent]] = {}
@@ -200,7 +201,7 @@ def rule_agents(
         for name in distinct_names(["rule"] * len(entries), [s for s, _ in entries])
     ]
     shields = [("", None)]
-    if shield and shield.get("_target_"):
+    if SHIELDS.enabled(shield):
         shields.append(("+shield", dict(shield)))
     return [
         Agent(
@@ -265,8 +266,7 @@ def cell_env_config(
 def check_features(agent: Agent, features: Mapping[str, Any]) -> None:
     """An action shield reads the safety features, so evaluation features that differ from the
     agent's own would change its behaviour, not only its metrics: refused."""
-    shield = agent.config.get("shield") or {}
-    if agent.rule is not None or not shield.get("_target_"):
+    if agent.rule is not None or not SHIELDS.enabled(agent.config.get("shield")):
         return
     own = agent.config["env"]["features"]
     changed = sorted(k for k, v in features.items() if own.get(k) != v)

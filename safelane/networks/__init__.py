@@ -1,8 +1,9 @@
 """Q-networks: ``(*batch, vehicles, features)`` observation rows in, one Q-value per action out.
 
-Each network is a module here, chosen by the config group ``conf/agent/network/`` whose ``_target_``
-names its class; Hydra builds it with ``observation_shape`` and ``num_actions`` (see
-:func:`safelane.agent.make_q_network`). A new network is one module here plus one YAML file there.
+Each network is a module here, chosen by the config group ``conf/agent/network/`` whose ``kind``
+names it in :data:`safelane.registry.NETWORKS`; it is built with ``observation_shape``,
+``num_actions`` and the file's other keys (:func:`safelane.agent.make_q_network`). A new network is
+one module here, one entry in that registry and one YAML file there.
 """
 
 from safelane.networks.attention import EgoAttentionQNetwork

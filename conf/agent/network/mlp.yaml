@@ -1,3 +1,3 @@
 # The paper's MLP (safelane/networks/mlp.py): the vehicle rows flattened, ReLU hidden layers.
-_target_: safelane.networks.MLPQNetwork
+kind: mlp   # safelane.networks.MLPQNetwork (safelane.registry.NETWORKS)
 hidden_sizes: [256, 256]
