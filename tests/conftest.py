@@ -7,6 +7,7 @@ import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
+import script_server  # noqa: E402
 import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
@@ -20,16 +21,30 @@ CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_script(script: str, *args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    """Run one of the repository's scripts (``train.py``, ``evaluate.py``) as a user would."""
-    return subprocess.run(
-        [sys.executable, str(REPO_ROOT / script), *args],
-        capture_output=True,
-        text=True,
-        cwd=REPO_ROOT,
-        env=dict(os.environ, SDL_VIDEODRIVER="dummy"),
-        timeout=timeout,
-    )
+def run_script(
+    script: str,
+    *args: str,
+    timeout: float = 300,
+    cwd: Path = REPO_ROOT,
+    env: dict | None = None,
+    fresh: bool = False,
+) -> subprocess.CompletedProcess:
+    """Run one of the repository's scripts (``train.py``, ``evaluate.py``; ``-m module``) as a user
+    would, in a process of its own: forked from a server that has its imports done
+    (:mod:`script_server`), or ``fresh``, a new interpreter (for Hydra's launchers, whose worker
+    pools hang in a forked child)."""
+    target = ["-m", *args] if script == "-m" else [str(REPO_ROOT / script), *args]
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy") if env is None else env
+    if fresh:
+        return subprocess.run(
+            [sys.executable, *target],
+            capture_output=True,
+            text=True,
+            cwd=cwd,
+            env=env,
+            timeout=timeout,
+        )
+    return script_server.run(target, cwd=cwd, env=env, timeout=timeout)
 
 
 @pytest.fixture

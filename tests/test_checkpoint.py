@@ -3,13 +3,11 @@ entry by entry; the pickled resume state is read only from the run's own directo
 
 import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
-from conftest import REPO_ROOT, run_script
+from conftest import run_script
 
 from safelane import load_agent, load_policy
 from safelane.checkpoint import FORMAT_VERSION, CheckpointError, CheckpointManager
@@ -157,24 +155,17 @@ def test_damaged_agents_give_one_line_and_exit_2(checkpoint, tmp_path):
         with pytest.raises(CheckpointError, match="checkpoint") as error:
             load_policy(path)
         assert message in str(error.value) and "\n" not in str(error.value), name
-    # evaluate.py on each, two at a time (each run imports torch: seconds)
+    # evaluate.py on each
     env = dict(os.environ, SDL_VIDEODRIVER="dummy", OMP_NUM_THREADS="1")
-    running = {
-        name: subprocess.Popen(
-            [sys.executable, str(REPO_ROOT / "evaluate.py"), f"checkpoint={path}", "eval=smoke"]
-            + [f"hydra.run.dir={tmp_path / 'out' / name}"],  # not one timestamped dir for all
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            cwd=REPO_ROOT,
+    for name, (path, message) in cases.items():
+        out = run_script(
+            "evaluate.py",
+            f"checkpoint={path}",
+            "eval=smoke",
+            f"hydra.run.dir={tmp_path / 'out' / name}",  # not one timestamped dir for all
             env=env,
         )
-        for name, (path, _) in cases.items()
-    }
-    for name, process in running.items():
-        stdout, stderr = process.communicate(timeout=300)
-        out = subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
-        assert_one_line_error(out, cases[name][1])
+        assert_one_line_error(out, message)
         assert not (tmp_path / "out" / name / "report.md").exists()
 
 
@@ -234,12 +225,7 @@ def test_an_old_checkpoint_converts_to_the_same_agent(checkpoint, tmp_path):
     with pytest.raises(CheckpointError, match="convert it with 'python -m safelane"):
         load_agent(old_path)
 
-    out = subprocess.run(
-        [sys.executable, "-m", "safelane.convert_checkpoint", str(old_path)],
-        capture_output=True,
-        text=True,
-        cwd=REPO_ROOT,
-    )
+    out = run_script("-m", "safelane.convert_checkpoint", str(old_path))
     assert out.returncode == 0, out.stderr
     converted = tmp_path / "checkpoint_60.agent.pt"
     assert load_agent(converted).config["greedy_eval"] == agent.config["greedy_eval"]

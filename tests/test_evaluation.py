@@ -3,10 +3,7 @@ reports from real checkpoints (groups, headline scenario, seed-level intervals, 
 driver, feature horizons, videos), reproducibility, and one-line errors for bad input."""
 
 import copy
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import matplotlib
@@ -14,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import REPO_ROOT
+from conftest import run_script
 from tensordict import TensorDict
 
 from safelane.env import make_env
@@ -51,18 +48,6 @@ ID_COLUMNS = [
 ]
 ADAPTIVE, STATIC = "smoke [reward.name=adaptive]", "smoke [reward.name=static]"
 RULES = ["rule_idm_mobil", "rule_keep_lane", "rule_mobil"]
-
-
-def run_script(script, *args, timeout=300):
-    env = dict(os.environ, SDL_VIDEODRIVER="dummy")
-    return subprocess.run(
-        [sys.executable, str(REPO_ROOT / script), *args],
-        capture_output=True,
-        text=True,
-        cwd=REPO_ROOT,
-        env=env,
-        timeout=timeout,
-    )
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import REPO_ROOT
+from conftest import REPO_ROOT, run_script
 
 from safelane.checkpoint import CheckpointError, CheckpointManager, load_agent
 
@@ -36,12 +36,8 @@ def environment():
 
 
 def train(run_dir, *args, timeout=300):
-    return subprocess.run(
-        command(*RUN, *args, f"hydra.run.dir={run_dir}"),
-        capture_output=True,
-        text=True,
-        env=environment(),
-        timeout=timeout,
+    return run_script(
+        "train.py", *RUN, *args, f"hydra.run.dir={run_dir}", env=environment(), timeout=timeout
     )
 
 
@@ -211,8 +207,9 @@ BAD_INPUTS = [
     ("replay.alpha=-0.5", "replay.alpha"),
     ("replay.beta_start=1.5", "replay.beta_start"),
     ("replay.beta_end=-0.1", "replay.beta_end"),
-    ("agent.tau=0", "agent.tau"),
-    ("agent.tau=1.5", "agent.tau"),
+    ("agent.target_updater.tau=0", "agent.target_updater.tau"),
+    ("agent.target_updater.tau=1.5", "agent.target_updater.tau"),
+    ("agent/target_updater=hard agent.target_updater.interval=0", "agent.target_updater.interval"),
     ("agent.eps_end=0.9", "agent.eps_end"),  # above eps_start ...
     ("budget.frames_per_batch=400", "budget.frames_per_batch"),  # > total_frames (200)
     ("greedy_eval.episodes=0", "greedy_eval.episodes"),
@@ -254,12 +251,8 @@ def test_bad_input_fails_fast_with_one_line(tmp_path, override, key):
 )
 def test_bad_sweep_fails_before_any_run(tmp_path, sweep, message):
     sweep_dir = tmp_path / "sweep"
-    out = subprocess.run(
-        command("-m", *sweep, f"hydra.sweep.dir={sweep_dir}"),
-        capture_output=True,
-        text=True,
-        env=environment(),
-        timeout=60,
+    out = run_script(
+        "train.py", "-m", *sweep, f"hydra.sweep.dir={sweep_dir}", env=environment(), timeout=60
     )
     assert out.returncode == 2 and message in out.stderr
     assert not sweep_dir.exists()
@@ -294,17 +287,12 @@ def test_batched_shielded_run_resumes_exactly_after_sigkills(tmp_path):
     assert_same_weights(final_weights(run_dir), final_weights(tmp_path / "reference"))
     # evaluation runs the agent in one simulation, whatever env.num_envs it trained with
     checkpoint = CheckpointManager(run_dir / "checkpoints").latest()
-    evaluated = subprocess.run(
-        [
-            sys.executable,
-            str(REPO_ROOT / "evaluate.py"),
-            f"checkpoint={checkpoint}",
-            "eval=smoke",
-            "include_rule_based=false",
-            f"hydra.run.dir={tmp_path / 'evaluation'}",
-        ],
-        capture_output=True,
-        text=True,
+    evaluated = run_script(
+        "evaluate.py",
+        f"checkpoint={checkpoint}",
+        "eval=smoke",
+        "include_rule_based=false",
+        f"hydra.run.dir={tmp_path / 'evaluation'}",
         env=environment(),
         timeout=300,
     )

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import run_script
 from test_checkpoint import WritesAFile
 from test_reliability import RUN, assert_same_weights, command, final_weights, logs
 
@@ -42,7 +43,7 @@ def finish(process: subprocess.Popen, timeout=300) -> subprocess.CompletedProces
 
 
 def train(run_dir: Path, *args) -> subprocess.CompletedProcess:
-    return finish(start(run_dir, *args))
+    return run_script("train.py", *RUN, *args, f"hydra.run.dir={run_dir}", env=environment())
 
 
 def one_line_error(out, code: int) -> str:
@@ -404,10 +405,10 @@ CHECKPOINT_ENTRIES = (("checkpoint", ".pt"), ("resume", ".pt"), ("replay", ""))
 # -- names ------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("name", ["../escaped", "x" * 101], ids=["parent", "too_long"])
 def test_experiment_name_must_be_a_plain_name(tmp_path, name):
-    out = subprocess.run(  # the default run dir: outputs/<experiment_name>/... under the cwd
-        command("experiment=smoke", f"experiment_name={name}"),
-        capture_output=True,
-        text=True,
+    out = run_script(  # the default run dir: outputs/<experiment_name>/... under the cwd
+        "train.py",
+        "experiment=smoke",
+        f"experiment_name={name}",
         env=environment(),
         timeout=120,
         cwd=tmp_path,

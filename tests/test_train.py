@@ -1,13 +1,11 @@
 """train.py end to end, through Hydra, as a user runs it."""
 
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
-from conftest import REPO_ROOT
+from conftest import REPO_ROOT, run_script
 
 from safelane.checkpoint import load_agent
 
@@ -24,16 +22,9 @@ SMALL = [
 ]
 
 
-def run_train(*args, cwd=REPO_ROOT, timeout=300):
+def run_train(*args, cwd=REPO_ROOT, timeout=300, fresh=False):
     env = dict(os.environ, SDL_VIDEODRIVER="dummy", HYDRA_FULL_ERROR="1")
-    return subprocess.run(
-        [sys.executable, str(REPO_ROOT / "train.py"), *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=env,
-        timeout=timeout,
-    )
+    return run_script("train.py", *args, cwd=cwd, env=env, timeout=timeout, fresh=fresh)
 
 
 def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
@@ -54,13 +45,13 @@ def test_every_preset_composes(preset):
 
 def test_presets_select_the_paper_components(compose_config):
     baseline = compose_config("experiment=baseline")
-    assert (baseline.reward.name, baseline.replay.kind, baseline.agent.target_update) == (
+    assert (baseline.reward.name, baseline.replay.kind, baseline.agent.target_updater.kind) == (
         "static",
         "uniform",
         "hard",
     )
     full = compose_config("experiment=full")
-    assert (full.reward.name, full.replay.kind, full.agent.target_update) == (
+    assert (full.reward.name, full.replay.kind, full.agent.target_updater.kind) == (
         "adaptive",
         "prioritized",
         "soft",
@@ -123,6 +114,7 @@ def test_multirun_sweeps_the_five_presets(tmp_path):
         *SMALL,
         f"hydra.sweep.dir={sweep_dir}",
         timeout=600,
+        fresh=True,
     )
     assert out.returncode == 0, out.stderr
     for preset in PRESETS:
@@ -150,6 +142,7 @@ def test_parallel_launchers_run_a_sweep(tmp_path, launcher):
         "seed=0,1",
         f"hydra.sweep.dir={sweep_dir}",
         timeout=600,
+        fresh=True,
     )
     assert out.returncode == 0, out.stderr
     for seed in (0, 1):

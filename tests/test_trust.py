@@ -10,7 +10,6 @@ import math
 import os
 import re
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -80,43 +79,53 @@ def assert_one_line(out, message: str) -> None:
 
 
 def gadgets(marker: Path) -> dict:
-    """``config`` entries that would run code through Hydra's ``instantiate`` or ``get_class``."""
+    """``config`` entries that would run code through Hydra's ``instantiate`` or ``get_class``,
+    or name a callable where a component's registered ``kind`` goes."""
     touch = {"_target_": "pathlib.Path.touch", "self": str(marker)}
+    refused = "is not allowed in a SafeLane config"
     return {
         "nested _target_ in the network": (
             setting("agent.network.hidden_sizes", touch),
-            "'_target_' is allowed only in",
+            f"'_target_' {refused}",
         ),
         "nested _target_ in a list": (
             setting("agent.network.hidden_sizes", [64, touch]),
-            "'_target_' is allowed only in",
+            f"'_target_' {refused}",
         ),
         "a callable as the network": (
             setting("agent.network", {**touch}),
-            "is not a registered agent.network class",
+            "config.agent.network is missing or names no kind",
+        ),
+        "a callable's name as the network's kind": (
+            setting("agent.network", {"kind": "pathlib.Path.touch", "self": str(marker)}),
+            "agent.network.kind='pathlib.Path.touch' is not a registered agent.network",
         ),
         "a callable as the shield": (
             setting(
                 "shield",
                 {"_target_": "shutil.copyfile", "src": __file__, "dst": str(marker)},
             ),
-            "is not a registered shield class",
+            f"shield._target_: Hydra's '_target_' {refused}",
+        ),
+        "a callable's name as the shield's kind": (
+            setting("shield", {"kind": "shutil.copyfile", "src": __file__, "dst": str(marker)}),
+            "shield.kind='shutil.copyfile' is not a registered shield",
         ),
         "a callable in the reward": (
             setting("reward.ttc_weight", {"_target_": "os.makedirs", "name": str(marker)}),
-            "allowed only in",
+            refused,
         ),
         "a callable in the features": (
             setting("env.features", {"_target_": "os.makedirs", "name": str(marker)}),
-            "allowed only in",
+            refused,
         ),
         "_partial_ on the network": (
             setting("agent.network._partial_", True),
-            "'_partial_' is allowed only in",
+            f"'_partial_' {refused}",
         ),
         "_args_ on the shield": (
             setting("shield._args_", [str(marker)]),
-            "'_args_' is allowed only in",
+            f"'_args_' {refused}",
         ),
         "an interpolation": (
             setting("experiment_name", "${oc.env:HOME}"),
@@ -138,7 +147,7 @@ def test_no_gadget_in_an_agent_file_runs(shielded, tmp_path):
 
 
 def test_a_network_target_is_never_imported(shielded, tmp_path):
-    """``_target_: evil.Net`` must not import ``evil`` (a module runs code when imported)."""
+    """``kind: evil_module.Net`` must not import ``evil_module`` (importing a module runs it)."""
     marker = tmp_path / "imported"
     (tmp_path / "evil_module.py").write_text(
         f"import pathlib\npathlib.Path({str(marker)!r}).touch()\nNet = object\n"
@@ -146,18 +155,17 @@ def test_a_network_target_is_never_imported(shielded, tmp_path):
     path = crafted(
         shielded,
         tmp_path / "import.pt",
-        setting("agent.network", {"_target_": "evil_module.Net", "hidden_sizes": [8]}),
+        setting("agent.network", {"kind": "evil_module.Net", "hidden_sizes": [8]}),
     )
-    out = subprocess.run(
-        [sys.executable, str(REPO_ROOT / "evaluate.py"), f"checkpoint={path}", "eval=smoke"]
-        + [f"hydra.run.dir={tmp_path / 'eval'}", "include_rule_based=false"],
-        capture_output=True,
-        text=True,
-        cwd=REPO_ROOT,
+    out = run_script(
+        "evaluate.py",
+        f"checkpoint={path}",
+        "eval=smoke",
+        f"hydra.run.dir={tmp_path / 'eval'}",
+        "include_rule_based=false",
         env=dict(os.environ, SDL_VIDEODRIVER="dummy", PYTHONPATH=str(tmp_path)),
-        timeout=300,
     )
-    assert_one_line(out, "is not a registered agent.network class")
+    assert_one_line(out, "is not a registered agent.network")
     assert not marker.exists(), "evil_module was imported"
     assert not (tmp_path / "eval").exists(), "evaluate.py left a run directory behind"
 
@@ -173,27 +181,32 @@ def test_evaluate_refuses_a_gadget_in_one_line(shielded, tmp_path):
     assert not marker.exists()
 
 
-def test_command_line_targets_are_resolved_against_the_registry(tmp_path):
+def test_command_line_kinds_are_resolved_against_the_registry(tmp_path):
     marker = tmp_path / "pwned"
-    for overrides in (
-        [f"agent.network.hidden_sizes=[{{_target_: pathlib.Path.touch, self: {marker}}}]"],
-        ["agent.network._target_=os.getcwd"],
-        ["shield=ttc", "shield._target_=os.getcwd"],
+    for overrides, message in (
+        (
+            [f"agent.network.hidden_sizes=[{{_target_: pathlib.Path.touch, self: {marker}}}]"],
+            "hidden_sizes[0]._target_: a nested '_target_' is not allowed",
+        ),
+        (["agent.network.kind=os.getcwd"], "agent.network.kind='os.getcwd' is not a registered"),
+        (["+agent.network._target_=os.getcwd"], "agent.network._target_ is not a known key"),
+        (["shield=ttc", "shield.kind=os.getcwd"], "shield.kind='os.getcwd' is not a registered"),
+        (["+shield._target_=os.getcwd"], "shield._target_ is not a known key"),
     ):
         out = run_script("train.py", *overrides, f"hydra.run.dir={tmp_path / 'run'}")
         assert out.returncode == 2, out.stderr
         assert out.stderr.strip().count("\n") == 0 and out.stderr.startswith("error: ")
-        assert "registered" in out.stderr or "nested" in out.stderr, out.stderr
+        assert message in out.stderr, out.stderr
         assert not marker.exists() and not (tmp_path / "run").exists()
     out = run_script(
         "evaluate.py",
         f"sweep_dir={tmp_path}",
         "shield@rule_shield=ttc",
-        "rule_shield._target_=os.getcwd",
+        "rule_shield.kind=os.getcwd",
         f"hydra.run.dir={tmp_path / 'eval'}",
     )
     assert out.returncode == 2 and out.stderr.count("\n") == 1, out.stderr
-    assert out.stderr.startswith("error: rule_shield._target_='os.getcwd' is not a registered")
+    assert out.stderr.startswith("error: rule_shield.kind='os.getcwd' is not a registered")
     assert not (tmp_path / "eval").exists()
 
 
@@ -292,7 +305,7 @@ def test_a_users_network_loads_only_once_registered(shielded, tmp_path):
     net = TinyQNetwork(shape, state["num_actions"])
 
     def change(state):
-        state["config"]["agent"]["network"] = {"_target_": "my_project.TinyQNetwork", "width": 4}
+        state["config"]["agent"]["network"] = {"kind": "my_project.TinyQNetwork", "width": 4}
         weights = {f"module.0.module.{k}": v for k, v in net.state_dict().items()}
         state["actor"] = weights
         state["loss_module"] = {
@@ -302,13 +315,13 @@ def test_a_users_network_loads_only_once_registered(shielded, tmp_path):
         }
 
     path = crafted(shielded, tmp_path / "tiny.pt", change)
-    assert_refused(path, "'my_project.TinyQNetwork' is not a registered agent.network class")
+    assert_refused(path, "'my_project.TinyQNetwork' is not a registered agent.network")
     from safelane.registry import NETWORKS
 
     try:
         assert safelane.register_network(TinyQNetwork, "my_project.TinyQNetwork")
         agent = load_agent(path)
-        assert agent.config["agent"]["network"]["_target_"] == "my_project.TinyQNetwork"
+        assert agent.config["agent"]["network"]["kind"] == "my_project.TinyQNetwork"
         with pytest.raises(ValueError, match="already registered"):
             safelane.register_network(torch.nn.Linear, "my_project.TinyQNetwork")
         with pytest.raises(TypeError):
@@ -403,7 +416,8 @@ def test_scenarios_are_stock_highway_env_traffic():
     """``load_env(scenario=...)`` and evaluate.py's named scenarios are the same traffic."""
     from omegaconf import OmegaConf
 
-    from safelane.policy import SCENARIO_ENVS, SCENARIO_KEYS
+    from safelane.env import TRAFFIC_KEYS as SCENARIO_KEYS
+    from safelane.policy import SCENARIO_ENVS
 
     scenarios = OmegaConf.load(REPO_ROOT / "conf" / "eval" / "default.yaml").scenarios
     assert set(scenarios) == set(SCENARIO_ENVS)
@@ -452,3 +466,32 @@ def test_a_run_that_must_not_resume_unpickles_nothing(shielded, tmp_path):
     with pytest.raises(ResumeError, match="the config differs"):
         checkpoint_to_resume(run, config, True)
     assert not marker.exists()
+
+
+def test_a_format_2_agent_file_converts_without_unpickling(shielded, tmp_path):
+    """Format 2 named the network and the shield by ``_target_`` and the target updater by
+    ``agent.target_update``: such a file is refused with the command that converts it, which
+    reads it with ``weights_only=True`` and gives back today's config and the same weights."""
+    from safelane.convert_checkpoint import main as convert
+
+    today = torch.load(shielded, weights_only=True)
+
+    def to_format_2(state):
+        config, agent = state["config"], state["config"]["agent"]
+        network = {k: v for k, v in agent["network"].items() if k != "kind"}
+        agent["network"] = {"_target_": "safelane.networks.MLPQNetwork", **network}
+        shield = {k: v for k, v in config["shield"].items() if k != "kind"}
+        config["shield"] = {"_target_": "safelane.transforms.SafetyShield", **shield}
+        del config["reward"]["kind"]
+        updater = agent.pop("target_updater")
+        agent.update(target_update="soft", tau=updater["tau"], hard_update_interval=500)
+        state["format_version"] = 2
+
+    old = crafted(shielded, tmp_path / "old.pt", to_format_2)
+    assert_refused(old, "has the old format version 2: convert it with 'python -m safelane")
+    assert convert([str(old), str(tmp_path / "new.pt")]) == 0
+    agent = load_agent(tmp_path / "new.pt")
+    assert agent.config == today["config"]
+    for entry in ("actor", "loss_module"):
+        assert all(torch.equal(v, today[entry][k]) for k, v in getattr(agent, entry).items())
+    assert convert([str(tmp_path / "new.pt"), str(tmp_path / "again.pt")]) == 2  # already today's
