@@ -369,3 +369,21 @@ def test_constructible_in_spawned_subprocess():
     obs, _ = stock.reset(seed=4)
     expected = [obs.tobytes()] + [stock.step(a)[0].tobytes() for a in actions]
     assert child == expected
+
+
+def test_the_vector_path_has_an_exact_row_dot_on_this_cpu():
+    """The vectorised substep runs on every CPU the suite runs on: one array form of
+    ``np.dot(velocity difference, direction)`` gives ``np.dot``'s bits here (which one depends
+    on whether BLAS fuses multiply-adds), checked on pairs the import-time choice never saw,
+    signed zeros included (``np.dot`` sums from +0.0)."""
+    from safelane.sim import substep
+
+    assert substep.ROW_DOT is not None and substep.VECTOR_EXACT
+    rng = np.random.default_rng(99)
+    a = rng.normal(0, 10, (50_000, 2)) * rng.choice([1e-3, 1.0, 1e2], (50_000, 1))
+    a[:100] = [[-0.0, 0.0], [-0.0, -0.0], [0.0, -0.0], [3.0, -3.0]] * 25
+    h = rng.uniform(-np.pi, np.pi, 50_000)
+    b = np.stack([np.cos(h), np.sin(h)], axis=1)
+    dots = np.array([np.dot(a[k], b[k]) for k in range(len(a))])
+    row_dot = substep.ROW_DOTS[substep.ROW_DOT]
+    assert row_dot(a[:, 0], a[:, 1], b[:, 0], b[:, 1]).tobytes() == dots.tobytes()

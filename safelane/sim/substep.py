@@ -44,8 +44,12 @@ replaced by ``np.where`` on the same comparisons (so signed zeros and NaN come o
 called on arrays only when :func:`_check_vector_exact` found, at import, that the array call gives
 the bits of the scalar call the stock code makes on a few thousand arguments, including signed zeros
 and special values (numpy may use SIMD kernels for arrays; on the builds checked they are the same
-code as for scalars, and ``np.dot`` of two 2-vectors is ``a0*b0 + a1*b1`` without a fused
-multiply-add). If any check fails, :data:`VECTOR_EXACT` is False and the scalar paths are used.
+code as for scalars). The 2-vector ``np.dot`` is the one call whose rounding differs between CPUs:
+on some it is ``0.0 + a0*b0 + a1*b1``, on others (e.g. AVX-512 Xeons) BLAS fuses a multiply-add. So the
+row-wise dot is chosen at import among array forms (:data:`ROW_DOTS`: the plain expression,
+``np.vecdot``, a batched ``matmul``) as the first that gives ``np.dot``'s bits on every checked
+pair (:data:`ROW_DOT`). If any check fails, or no form matches, :data:`VECTOR_EXACT` is False and
+the scalar paths are used.
 
 What stays scalar, and why: the ego's ``act`` (``ControlledVehicle``/``MDPVehicle`` code, one
 vehicle); the gap test of a lane-change abort (a few vehicles, in list order); MOBIL below
@@ -73,7 +77,14 @@ from safelane.sim.vehicles import (
     projected_speed_difference,
 )
 
-__all__ = ["VECTOR_EXACT", "VECTOR_TYPES", "act", "kinematic_step", "register_vector_type"]
+__all__ = [
+    "ROW_DOT",
+    "VECTOR_EXACT",
+    "VECTOR_TYPES",
+    "act",
+    "kinematic_step",
+    "register_vector_type",
+]
 
 _PI = np.pi
 _TWO_PI = 2 * np.pi
@@ -85,6 +96,45 @@ def _same_bits(a, b) -> bool:
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     return a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def _stacked(a0, a1):
+    return np.stack([np.asarray(a0, dtype=np.float64), np.asarray(a1, dtype=np.float64)], axis=-1)
+
+
+#: Array forms of ``np.dot`` of two 2-vectors, row by row: ``f(a0, a1, b0, b1)`` for the rows
+#: ``(a0[i], a1[i])`` and ``(b0[i], b1[i])``, in order of preference (the cheapest first).
+ROW_DOTS = {
+    # a sum from +0.0 without fused multiply-adds (+ 0.0 makes a -0.0 sum +0.0, as from 0.0)
+    "a0*b0 + a1*b1 + 0.0": lambda a0, a1, b0, b1: a0 * b0 + a1 * b1 + 0.0,
+    "np.vecdot": lambda a0, a1, b0, b1: np.vecdot(_stacked(a0, a1), _stacked(b0, b1)),
+    "matmul": lambda a0, a1, b0, b1: (_stacked(a0, a1)[:, None, :] @ _stacked(b0, b1)[:, :, None])[
+        :, 0, 0
+    ],
+}
+
+
+def _choose_row_dot() -> str | None:
+    """The first of :data:`ROW_DOTS` that reproduces ``np.dot`` on IDM's ``desired_gap``
+    arguments (a velocity difference and a unit direction), or None."""
+    rng = np.random.default_rng(2024)
+    a = np.concatenate([rng.normal(0, 5, (2000, 2)), rng.normal(0, 30, (1000, 2))])
+    h = np.concatenate([rng.normal(0, 0.1, 2000), rng.uniform(-np.pi, np.pi, 1000)])
+    a[:20] = [[0.0, 0.0], [-0.0, 0.0], [1.0, -1.0], [1e-300, 1e-300], [-5.0, 0.0]] * 4
+    b = np.stack([np.cos(h), np.sin(h)], axis=1)
+    dots = [np.dot(a[k], b[k]) for k in range(len(a))]
+    for name, dot in ROW_DOTS.items():
+        try:
+            if _same_bits(dot(a[:, 0], a[:, 1], b[:, 0], b[:, 1]), dots):
+                return name
+        except (AttributeError, TypeError, ValueError):  # np.vecdot: numpy >= 2.0
+            continue
+    return None
+
+
+ROW_DOT: str | None = _choose_row_dot()
+"""The form of :data:`ROW_DOTS` that gives ``np.dot``'s bits on this CPU and numpy (None: none)."""
+_row_dot = ROW_DOTS[ROW_DOT] if ROW_DOT else None
 
 
 def _check_vector_exact() -> bool:
@@ -125,12 +175,7 @@ def _check_vector_exact() -> bool:
     ref64 = [(x + _PI) % _TWO_PI for x in angles]
     if not (_same_bits((angles + _PI) % _TWO_PI, ref) and _same_bits(ref, ref64)):
         return False
-    # np.dot of two 2-vectors (IDMVehicle.desired_gap) == a0 * b0 + a1 * b1
-    a = rng.normal(0, 5, (2000, 2))
-    h = rng.normal(0, 0.1, 2000)
-    b = np.stack([np.cos(h), np.sin(h)], axis=1)
-    dots = [np.dot(a[k], b[k]) for k in range(len(a))]
-    if not _same_bits(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1], dots):
+    if ROW_DOT is None:  # np.dot of two 2-vectors (IDMVehicle.desired_gap): see ROW_DOTS
         return False
     return bool(_exact.ZERO_SHORTCUTS_EXACT and _exact.CLIP_EXACT)
 
@@ -310,7 +355,7 @@ def _idm_accelerations(data: _ItemData, ego, front, delta):
         so = data.speed[f]
         a = sp * ce - so * data.cos[f]
         b = sp * sne - so * data.sin[f]
-        dv = a * ce + b * sne
+        dv = _row_dot(a, b, ce, sne)
         odd = has_front & ~(data.stock_kinematics[e] & data.stock_kinematics[f])
         for q in np.flatnonzero(odd).tolist():
             dv[q] = projected_speed_difference(items[ego[q]], items[front[q]])
