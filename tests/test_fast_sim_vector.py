@@ -22,9 +22,11 @@ from test_fast_sim import LATERAL, compare
 from safelane.sim import fast_sim_exact, make_highway, substep
 from safelane.sim import road as sim_road
 
+# Only an unverified highway-env version skips these: the vectorised path must be exact on every
+# CPU (substep.ROW_DOTS), so VECTOR_EXACT False is a failure (test_vector_exact_checks), not a skip.
 pytestmark = pytest.mark.skipif(
-    not (fast_sim_exact() and substep.VECTOR_EXACT),
-    reason=f"highway-env {highway_env.__version__} / this numpy build: vectorised path not used",
+    not fast_sim_exact(),
+    reason=f"highway-env {highway_env.__version__}: the fast simulation is not verified for it",
 )
 
 
