@@ -3,7 +3,6 @@ import os
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 import subprocess  # noqa: E402
-import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
@@ -27,23 +26,12 @@ def run_script(
     timeout: float = 300,
     cwd: Path = REPO_ROOT,
     env: dict | None = None,
-    fresh: bool = False,
 ) -> subprocess.CompletedProcess:
     """Run one of the repository's scripts (``train.py``, ``evaluate.py``; ``-m module``) as a user
-    would, in a process of its own: forked from a server that has its imports done
-    (:mod:`script_server`), or ``fresh``, a new interpreter (for Hydra's launchers, whose worker
-    pools hang in a forked child)."""
+    would, in a process of its own, forked from a server that has its imports done
+    (:mod:`script_server`)."""
     target = ["-m", *args] if script == "-m" else [str(REPO_ROOT / script), *args]
     env = dict(os.environ, SDL_VIDEODRIVER="dummy") if env is None else env
-    if fresh:
-        return subprocess.run(
-            [sys.executable, *target],
-            capture_output=True,
-            text=True,
-            cwd=cwd,
-            env=env,
-            timeout=timeout,
-        )
     return script_server.run(target, cwd=cwd, env=env, timeout=timeout)
 
 

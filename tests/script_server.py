@@ -24,6 +24,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import traceback
 from pathlib import Path
 
@@ -68,8 +69,11 @@ def _child(target: list[str], cwd: str, env: dict, stdout: str, stderr: str) -> 
     except BaseException:  # what the interpreter prints for an uncaught exception
         traceback.print_exc()
         code = 1
-    try:
-        atexit._run_exitfuncs()  # as at an interpreter's exit (os._exit skips them)
+    try:  # an interpreter's exit, in its order (os._exit alone skips both): first the threads'
+        # join and their exit hooks (concurrent.futures' and loky's executors shut down there),
+        # then the atexit handlers
+        threading._shutdown()
+        atexit._run_exitfuncs()
         sys.stdout.flush()
         sys.stderr.flush()
     finally:

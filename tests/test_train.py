@@ -22,9 +22,9 @@ SMALL = [
 ]
 
 
-def run_train(*args, cwd=REPO_ROOT, timeout=300, fresh=False):
+def run_train(*args, cwd=REPO_ROOT, timeout=300):
     env = dict(os.environ, SDL_VIDEODRIVER="dummy", HYDRA_FULL_ERROR="1")
-    return run_script("train.py", *args, cwd=cwd, env=env, timeout=timeout, fresh=fresh)
+    return run_script("train.py", *args, cwd=cwd, env=env, timeout=timeout)
 
 
 def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
@@ -114,7 +114,6 @@ def test_multirun_sweeps_the_five_presets(tmp_path):
         *SMALL,
         f"hydra.sweep.dir={sweep_dir}",
         timeout=600,
-        fresh=True,
     )
     assert out.returncode == 0, out.stderr
     for preset in PRESETS:
@@ -142,7 +141,6 @@ def test_parallel_launchers_run_a_sweep(tmp_path, launcher):
         "seed=0,1",
         f"hydra.sweep.dir={sweep_dir}",
         timeout=600,
-        fresh=True,
     )
     assert out.returncode == 0, out.stderr
     for seed in (0, 1):
