@@ -23,8 +23,9 @@ peers_trusted: false      # false: a peer's model.zip is loaded without unpickli
                           # for files you trust)
 output_dir: ${hydra:runtime.output_dir}  # episodes.csv, report.md and the plots go here
 include_rule_based: true  # also evaluate the rule-based baselines of eval.rule_policies
-workers: 1                # evaluate this many agents at a time, one process and core each (the
-                          # episodes are the same; with 2 cores, 2 halves the wall time)
+workers: auto             # evaluate this many agents at a time, one process and core each (the
+                          # episodes are the same); auto: one per CPU core when every agent has
+                          # >= 50 episodes (a worker's start-up costs ~6 s), else 1
 video: 0                  # record the first N headline-scenario episodes of each agent as MP4
                           # (videos/ in the output; needs pip install -e ".[video]")
 

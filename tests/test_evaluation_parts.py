@@ -369,5 +369,27 @@ def test_workers_evaluate_agents_in_parallel_with_the_same_rows(compose_config):
     assert len(rows) == 3 * 6 and pd.DataFrame(parallel).equals(pd.DataFrame(rows))
     assert len({row["group"] for row in rows}) == 3
     for bad in (0, 1.5, "two"):
-        with pytest.raises(EvaluationError, match=r"^workers=.* must be an integer >= 1"):
+        with pytest.raises(EvaluationError, match=r"^workers=.* must be auto or an integer >= 1"):
             validate_config({**cfg, "workers": bad})
+
+
+def test_auto_workers_are_one_per_core_for_a_long_evaluation_only(compose_config):
+    """``workers: auto`` (the default): a worker's start-up (~6 s of imports) pays off only over
+    many episodes; never more workers than agents."""
+    import os
+
+    from omegaconf import OmegaConf
+
+    from safelane.evaluation.runner import AUTO_WORKERS_MIN_EPISODES, worker_count
+
+    cores = len(os.sched_getaffinity(0))
+    default = OmegaConf.to_container(compose_config("sweep_dir=x", config_name="evaluate"))
+    smoke = OmegaConf.to_container(
+        compose_config("sweep_dir=x", "eval=smoke", config_name="evaluate")
+    )
+    assert default["workers"] == "auto"
+    assert worker_count(default, [None] * 8) == min(cores, 8)  # 140 episodes per agent
+    assert worker_count(default, [None]) == 1
+    assert worker_count(smoke, [None] * 8) == 1  # 12 episodes per agent
+    assert AUTO_WORKERS_MIN_EPISODES > 12
+    assert worker_count({**smoke, "workers": 3}, [None] * 8) == 3

@@ -189,7 +189,8 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         raise EvaluationError(
             f"give checkpoint or sweep_dir, not both (checkpoint={checkpoint}, sweep_dir={sweep_dir})"
         )
-    _positive_int("workers", cfg.get("workers", 1))
+    if cfg.get("workers", 1) != "auto":
+        _number("workers", cfg.get("workers", 1), lambda v: v >= 1, "auto or an integer >= 1", True)
     grid = cfg["eval"]
     _positive_int("eval.episodes_per_cell", grid.get("episodes_per_cell"))
     densities = list(grid.get("densities") or [])

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import re
 import warnings
 from collections.abc import Mapping, Sequence
@@ -346,8 +347,9 @@ def evaluate_agents(
     (``video``, relative to the report folder, which holds ``videos/``).
 
     ``cfg["workers"] = W > 1`` evaluates W agents at a time, each in its own process (joblib's
-    loky workers, one torch thread each). An episode is a pure function of the agent and its seed,
-    so the rows are the same, in the same order, as with one worker.
+    loky workers, one torch thread each; ``auto``: :func:`worker_count`). An episode is a pure
+    function of the agent and its seed, so the rows are the same, in the same order, as with one
+    worker.
     """
     grid = cfg["eval"]
     check_disjoint_seeds(
@@ -357,7 +359,7 @@ def evaluate_agents(
     for agent in agents:
         check_features(agent, features)  # every refusal before the first episode
         check_cell_bounds(agent, grid)
-    workers = min(int(cfg.get("workers") or 1), len(agents))
+    workers = worker_count(cfg, agents)
     if workers <= 1:
         per_agent = []
         for agent in agents:
@@ -374,6 +376,25 @@ def evaluate_agents(
             per_agent.append(rows)
             log(f"evaluated {agent.name}: {len(rows)} episodes")
     return [row for rows in per_agent for row in rows]
+
+
+#: ``workers: auto`` evaluates agents in parallel only when each has at least this many episodes: a
+#: worker process pays ~6 s of imports, a default-grid episode takes ~0.5 s (highway-v0, fast sim).
+AUTO_WORKERS_MIN_EPISODES = 50
+
+
+def worker_count(cfg: Mapping[str, Any], agents: Sequence[Agent]) -> int:
+    """How many agents are evaluated at a time: ``workers``, or for ``auto`` one per CPU core this
+    process may use when every agent has :data:`AUTO_WORKERS_MIN_EPISODES` episodes (else 1);
+    never more than the agents."""
+    workers = cfg.get("workers") or 1
+    if workers == "auto":
+        grid = cfg["eval"]
+        episodes = len(scenario_cells(grid)) * episodes_in(grid, "scenario") + len(
+            grid["densities"]
+        ) * len(grid["lanes"]) * episodes_in(grid, None)
+        workers = len(os.sched_getaffinity(0)) if episodes >= AUTO_WORKERS_MIN_EPISODES else 1
+    return max(1, min(int(workers), len(agents)))
 
 
 def _evaluate_in_worker(cfg: Mapping[str, Any], agent: Agent, video_dir: Path | None) -> list:
