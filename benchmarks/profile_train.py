@@ -49,6 +49,7 @@ from safelane import metrics as episode_metrics  # noqa: E402
 from safelane.checkpoint import CheckpointManager  # noqa: E402
 from safelane.cli import fail, positive_int  # noqa: E402
 from safelane.logs import EpisodeLog, RunLogs  # noqa: E402
+from safelane.replay import update_priorities  # noqa: E402
 from safelane.resume import RunState  # noqa: E402
 from safelane.validation import ConfigError, validate_train_config  # noqa: E402
 
@@ -279,6 +280,39 @@ def print_update_costs(cfg, stored_all_cfg, steps: int, runs: int, compile_loss:
         median = statistics.median(values)
         runs_text = ", ".join(f"{v:.0f}" for v in values)
         print(f"| {name} | {median:.0f} | {runs_text} | {median / clean:.2f} |")
+    print_update_parts(parts, float(cfg.agent.max_grad_norm), steps)
+
+
+def print_update_parts(parts, max_grad_norm: float, steps: int) -> None:
+    """The calls of one :func:`safelane.trainer.learn` update, timed one by one over ``steps``
+    updates (the same calls in the same order; the finiteness checks are left out)."""
+    loss_module, optimizer, buffer = parts.loss_module, parts.optimizer, parts.replay_buffer
+    calls = {
+        "replay sample": lambda state: state.update(sample=buffer.sample()),
+        "DQNLoss forward": lambda state: state.update(loss=loss_module(state["sample"])["loss"]),
+        "zero_grad": lambda state: optimizer.zero_grad(),
+        "backward": lambda state: state["loss"].backward(),
+        "gradient clipping": lambda state: torch.nn.utils.clip_grad_norm_(
+            loss_module.parameters(), max_grad_norm
+        ),
+        "optimizer step": lambda state: optimizer.step(),
+        "target update": lambda state: parts.target_updater.step(),
+        "priority write": lambda state: update_priorities(buffer, state["sample"]),
+        "beta schedule": lambda state: parts.beta_schedule and parts.beta_schedule.step(),
+    }
+    totals = dict.fromkeys(calls, 0.0)
+    for _ in range(steps):
+        state = {}
+        for name, call in calls.items():
+            start = time.perf_counter()
+            call(state)
+            totals[name] += time.perf_counter() - start
+    print(f"\n### One update, call by call (SafeLane learn(), {steps} updates)")
+    print("| call | µs per update |")
+    print("|---|---:|")
+    for name, total in totals.items():
+        print(f"| {name} | {1e6 * total / steps:.0f} |")
+    print(f"| all | {1e6 * sum(totals.values()) / steps:.0f} |")
 
 
 def main() -> None:
