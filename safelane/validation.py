@@ -42,7 +42,7 @@ from safelane.transforms import (
     NormalizeKinematics,
     SafetyFeatures,
 )
-from safelane.transforms._common import check_number
+from safelane.transforms._common import check_flag, check_number
 
 #: The most parameters a Q-network may have (checked on the meta device, before any allocation):
 #: the paper's MLP has ~80,000, the attention network ~30,000.
@@ -61,6 +61,8 @@ LOADED_BOUNDS = {
 }
 #: vehicles x duration x simulation frequency per episode: ~17 times stock highway-v0's 30,000
 MAX_VEHICLE_STEPS = 500_000
+#: [m/s] the IDM ego's desired speed (highway-env's vehicles drive 20-40 m/s)
+MAX_IDM_TARGET_SPEED = 100.0
 #: highway-env's vehicles_density of a loaded env (its default is 1; the evaluation's grid, 0.5-2)
 DENSITY_BOUNDS = (0.1, 10.0)
 #: The shape of a loaded config: nesting depth, list length, string length, entries in all.
@@ -92,6 +94,19 @@ def _number(cfg, key: str, ok: Callable[[float], bool], allowed: str, integer: b
     except ValueError as error:
         raise ConfigError(str(error)) from None
     return value
+
+
+def _flag(cfg, key: str) -> bool:
+    """The bool at ``key`` (``1`` or ``"yes"`` refused, not read as true)."""
+    try:
+        return check_flag(key, _get(cfg, key))
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+
+
+def _idm_speed(cfg) -> None:
+    limit = MAX_IDM_TARGET_SPEED
+    _number(cfg, "env.idm_target_speed", lambda v: 0 < v <= limit, f"in (0, {limit}] (m/s)")
 
 
 def _choice(cfg, key: str, choices) -> Any:
@@ -166,11 +181,11 @@ def validate_env(cfg: Mapping[str, Any]) -> None:
                 f"env.longitudinal=idm needs env.actions=lateral (with {actions} actions the agent "
                 "drives its own speed): use env.longitudinal=fixed or auto"
             )
-        _number(cfg, "env.idm_target_speed", lambda v: v > 0, "> 0 (m/s)")
-    _choice(cfg, "env.fast_sim", (True, False))
+        _idm_speed(cfg)
+    _flag(cfg, "env.fast_sim")
     lanes = _number(cfg, "env.lanes_count", lambda v: v >= 1, ">= 1", integer=True)
     if _get(cfg, "env.longitudinal") == "auto" and actions == "lateral":
-        _number(cfg, "env.idm_target_speed", lambda v: v > 0, "> 0 (m/s)")
+        _idm_speed(cfg)
     _number(cfg, "env.vehicles_count", lambda v: v >= 0, ">= 0", integer=True)
     _number(cfg, "env.vehicles_density", lambda v: v > 0, "> 0")
     _number(cfg, "env.duration", lambda v: v >= 1, ">= 1 (seconds)", integer=True)
@@ -229,6 +244,7 @@ def validate_agent(cfg: Mapping[str, Any]) -> None:
     _number(cfg, "agent.batch_size", lambda v: v >= 1, ">= 1", integer=True)
     _number(cfg, "agent.max_grad_norm", lambda v: v > 0, "> 0")
     _choice(cfg, "agent.loss_function", LOSS_FUNCTIONS)
+    _flag(cfg, "agent.double_dqn")
     updater = _get(cfg, "agent.target_updater")
     updater_fn, settings = _resolve(TARGET_UPDATERS, "agent.target_updater.", updater)
     _build(
@@ -366,7 +382,8 @@ def validate_agent_config(cfg: Mapping[str, Any]) -> None:
     validate_metrics(cfg)
     validate_agent(cfg)
     validate_shield(cfg)
-    _number(cfg, "seed", lambda v: v >= 0, ">= 0", integer=True)
+    # np.random.seed (seed_everything) takes [0, 2**32)
+    _number(cfg, "seed", lambda v: 0 <= v < 2**32, "in [0, 2**32)", integer=True)
 
 
 def validate_train_config(cfg: Mapping[str, Any]) -> None:

@@ -170,6 +170,24 @@ def test_nested_pickled_entry_is_refused(peer, tmp_path):
     assert "\n" not in str(error.value) and not marker.exists()
 
 
+@pytest.mark.parametrize(
+    "net_arch, message",
+    [
+        ([256, 10**9], "must be at most 64 hidden layers of 1 to 65536 units"),
+        ([64] * 65, "must be at most 64 hidden layers"),
+        ("256", "must be at most 64 hidden layers"),
+        ([65_536] * 6, "weights between its hidden layers: at most 20,000,000"),
+    ],
+    ids=["wide", "deep", "not_a_list", "too_many_weights"],
+)
+def test_a_peer_network_is_bounded_before_sb3_builds_it(peer, tmp_path, net_arch, message):
+    """``policy_kwargs.net_arch`` sizes the network SB3 allocates: bounded as an agent file's."""
+    model = craft(peer, tmp_path / "peer", lambda d: d["policy_kwargs"].update(net_arch=net_arch))
+    with pytest.raises(EvaluationError, match="policy_kwargs.net_arch") as error:
+        load_model(model, read_peer(model)[1])
+    assert message in str(error.value) and "\n" not in str(error.value)
+
+
 def test_payload_in_every_rebuilt_entry_never_runs_and_the_peer_still_loads(peer, tmp_path):
     """Every pickled entry the safe load rebuilds (policy class, spaces, schedules, training
     state) replaced by the payload: the model loads without running it and acts as SB3's own load

@@ -227,6 +227,13 @@ BAD_INPUTS = [
     ("env.idm_target_speed=0", "env.idm_target_speed"),
     ("env.observation_scales.y_scale=0", "env.observation_scales.y_scale"),
     ("shield=ttc shield.min_front_ttc=-1", "shield.min_front_ttc"),
+    # values a loose check would read as something else
+    ("env.fast_sim=1", "env.fast_sim=1 is not a boolean"),
+    ("agent.double_dqn=yes", "agent.double_dqn='yes' is not a boolean"),
+    ("reward.proximity_scaling=yes", "reward.proximity_scaling='yes' is not a boolean"),
+    ("reward.lane_change_window=5.5", "reward.lane_change_window=5.5 is not an integer"),
+    ("env.idm_target_speed=1e300", "env.idm_target_speed=1e+300 is out of range"),
+    ("seed=4294967296", "seed=4294967296 is out of range"),
 ]
 
 

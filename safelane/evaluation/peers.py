@@ -41,7 +41,15 @@ from safelane.evaluation.errors import EvaluationError
 from safelane.evaluation.policies import one_hot_action
 from safelane.torchrl_access import gym_env
 from safelane.transforms._common import check_number
-from safelane.validation import ConfigError, check_loaded_bounds, validate_env, validate_reward
+from safelane.validation import (
+    MAX_LAYERS,
+    MAX_PARAMETERS,
+    MAX_WIDTH,
+    ConfigError,
+    check_loaded_bounds,
+    validate_env,
+    validate_reward,
+)
 
 MAX_MODEL_BYTES = 256 * 2**20  # the recipe's model.zip is well under 1 MB
 PEER_FILE = "peer.json"  # written by benchmarks/peer_sb3.py beside model.zip
@@ -188,6 +196,7 @@ def read_model_zip(model: Path) -> tuple[dict, dict[str, Any]]:
                 f"peer {model}: {model.name} holds pickled Python objects ({', '.join(pickled)}) "
                 f"that would run code when loaded and cannot be rebuilt safely; {TRUST_HINT}"
             )
+        check_net_arch(model, data)
         weights = {}
         for name in (n for n in names if n.endswith(".pth")):
             try:
@@ -206,6 +215,30 @@ def read_model_zip(model: Path) -> tuple[dict, dict[str, Any]]:
         reason = (str(error).strip().splitlines() or [type(error).__name__])[0]
         raise EvaluationError(f"peer {model}: cannot read the SB3 model: {reason}") from None
     return data, weights
+
+
+def check_net_arch(model: Path, data: Mapping[str, Any]) -> None:
+    """The Q-network SB3 would build from ``data["policy_kwargs"]["net_arch"]``: at most
+    ``MAX_LAYERS`` hidden layers of at most ``MAX_WIDTH`` units and ``MAX_PARAMETERS`` weights
+    between them, as an agent file's network (checked before SB3 allocates it)."""
+    kwargs = data.get("policy_kwargs") or {}
+    arch = kwargs.get("net_arch", []) if isinstance(kwargs, dict) else None
+    if arch is None:
+        arch = []
+    units = isinstance(arch, list) and all(
+        isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= MAX_WIDTH for n in arch
+    )
+    if not units or len(arch) > MAX_LAYERS:
+        raise EvaluationError(
+            f"peer {model}: policy_kwargs.net_arch={str(arch)[:100]} must be at most {MAX_LAYERS} "
+            f"hidden layers of 1 to {MAX_WIDTH} units"
+        )
+    weights = sum(a * b for a, b in zip(arch, arch[1:]))
+    if weights > MAX_PARAMETERS:
+        raise EvaluationError(
+            f"peer {model}: policy_kwargs.net_arch={arch} has {weights:,} weights between its "
+            f"hidden layers: at most {MAX_PARAMETERS:,}"
+        )
 
 
 def rebuilt_objects(model: Path, meta: Mapping[str, Any], data: Mapping[str, Any]) -> dict:

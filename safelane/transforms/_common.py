@@ -36,6 +36,14 @@ def keep_where_not_reset(
     return torch.where(mask, fresh, previous.to(fresh.dtype).reshape(fresh.shape))
 
 
+def check_flag(name: str, value) -> bool:
+    """``value`` if it is a bool, or ``ValueError("<name>=<value> is not true or false")``: a
+    ``1`` or a ``"yes"`` is refused rather than read as true."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{name}={value!r} is not a boolean: must be true or false")
+    return value
+
+
 def check_number(name: str, value, ok, allowed: str, integer: bool = False) -> float | int:
     """``value`` as a float (``integer``: an int), or ``ValueError("<name>=<value> ... must be
     <allowed>")``: SafeLane's one number check. Each transform checks its own arguments with it,

@@ -17,7 +17,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
 from safelane.transforms import keys
-from safelane.transforms._common import check_number, keep_where_not_reset
+from safelane.transforms._common import check_flag, check_number, keep_where_not_reset
 from safelane.transforms.keys import REWARD_TERM_KEYS, THRESHOLD_KEYS
 
 _FEATURE_IN_KEYS = (
@@ -50,7 +50,6 @@ _NON_NEGATIVE = (
 _POSITIVE = (
     "ttc_threshold",
     "headway_threshold",
-    "lane_change_window",
     "speed_change_scale",
     "reference_density",
     "reference_speed",
@@ -156,6 +155,10 @@ class AdaptiveSafetyReward(Transform):
             check_number(name, arguments[name], lambda v: v >= 0, ">= 0")
         for name in _POSITIVE:
             check_number(name, arguments[name], lambda v: v > 0, "> 0")
+        check_number(
+            "lane_change_window", lane_change_window, lambda v: v >= 1, ">= 1 (steps)", True
+        )
+        check_flag("proximity_scaling", proximity_scaling)
         low_high = list(speed_range)
         if len(low_high) != 2 or not float(low_high[1]) > float(low_high[0]):
             raise ValueError(
