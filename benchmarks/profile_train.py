@@ -203,8 +203,7 @@ def safelane_update(cfg, steps: int):
         parts.replay_buffer.extend(collected)
     if parts.beta_schedule is not None:  # many steps: keep beta inside its range
         parts.beta_schedule.num_steps = 10**9
-    max_grad_norm = float(cfg.agent.max_grad_norm)
-    return lambda: trainer.learn(parts, steps, max_grad_norm, 0), parts
+    return lambda: trainer.learn(parts, steps, 0), parts
 
 
 def cleanrl_update(parts, cfg, steps: int):
@@ -242,25 +241,27 @@ def cleanrl_update(parts, cfg, steps: int):
     return run
 
 
-def print_update_costs(cfg, stored_all_cfg, steps: int, runs: int, compile_loss: bool) -> None:
+def print_update_costs(cfg, stored_all_cfg, steps: int, runs: int, compile_update: bool) -> None:
     """SafeLane's update as configured, with ``replay.store=all`` (every key stored, as before
-    ``replay.store`` existed), optionally with ``torch.compile``'d loss, and CleanRL's loop,
-    interleaved."""
+    ``replay.store`` existed), optionally with ``agent.compile=true`` (the update step compiled),
+    and CleanRL's loop, interleaved."""
     safelane_run, parts = safelane_update(cfg, steps)
     stored_all_run, _ = safelane_update(stored_all_cfg, steps)
     measures = {
         f"SafeLane learn(), replay.store={cfg.replay.store}": safelane_run,
         "SafeLane learn(), replay.store=all": stored_all_run,
     }
-    if compile_loss:
-        compiled_run, compiled = safelane_update(cfg, steps)
-        compiled.loss_module = torch.compile(compiled.loss_module)
+    if compile_update:
+        compiled_cfg = copy.deepcopy(cfg)
+        compiled_cfg.agent.compile = True
+        compiled_run, _ = safelane_update(compiled_cfg, steps)
         start = time.perf_counter()
         compiled_run()  # the first call compiles
         print(
-            f"torch.compile of DQNLoss: first {steps} updates took {time.perf_counter() - start:.1f} s"
+            f"agent.compile=true: the first {steps} updates (compiling) took "
+            f"{time.perf_counter() - start:.1f} s"
         )
-        measures["SafeLane learn(), torch.compile(DQNLoss)"] = compiled_run
+        measures["SafeLane learn(), agent.compile=true"] = compiled_run
     measures["CleanRL loop"] = cleanrl_update(parts, cfg, steps)
     times = {name: [] for name in measures}
     for _ in range(runs):
@@ -329,7 +330,7 @@ def main() -> None:
     parser.add_argument("--runs", type=positive_int, default=5, help="timings per loop (part 2)")
     parser.add_argument("--only", choices=("run", "update"), help="only part 1 or part 2")
     parser.add_argument(
-        "--compile", action="store_true", help="part 2 also with torch.compile(DQNLoss)"
+        "--compile", action="store_true", help="part 2 also with agent.compile=true"
     )
     parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. replay=uniform")
     args = parser.parse_args()

@@ -55,6 +55,7 @@ def upgrade_config(config: dict) -> dict:
     agent["network"] = _kind(agent["network"])
     config["shield"] = _kind(config.get("shield") or {})
     config["reward"] = {"kind": "safety", **config["reward"]}
+    agent.setdefault("compile", False)  # trained eagerly: agent.compile came with format 3
     if "target_update" in agent:
         kind = agent.pop("target_update")
         tau, interval = agent.pop("tau", None), agent.pop("hard_update_interval", None)

@@ -10,10 +10,13 @@ logging :mod:`safelane.logs`.
 from __future__ import annotations
 
 import contextlib
+import logging
 import signal
 import threading
 import time
+import warnings
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -116,6 +119,7 @@ class Parts:
     replay_buffer: ReplayBuffer  # TensorDict(Prioritized)ReplayBuffer
     stored_keys: list | None  # the keys of a collected step the buffer keeps (None: all)
     beta_schedule: LinearScheduler | None  # prioritized replay's beta annealing
+    update_step: Callable[[TensorDictBase], tuple[torch.Tensor, torch.Tensor]]  # loss, grad norm
 
 
 def make_parts(cfg: DictConfig) -> Parts:
@@ -138,6 +142,9 @@ def make_parts(cfg: DictConfig) -> Parts:
     # updates follow every batch that ends at or after the warm-up: frames = per_batch, 2 per_batch,
     # ..., total with frames >= init_random_frames; beta reaches beta_end at the very last update
     learning_batches = (total - max(int(budget.init_random_frames), per_batch)) // per_batch + 1
+    num_updates = learning_batches * int(budget.updates_per_batch)
+    target_updater = make_target_updater(cfg.agent, loss_module)
+    optimizer = make_optimizer(cfg.agent, loss_module)
     return Parts(
         config=OmegaConf.to_container(cfg, resolve=True),
         env=env,
@@ -147,14 +154,83 @@ def make_parts(cfg: DictConfig) -> Parts:
         policy=policy,
         egreedy=egreedy,
         loss_module=loss_module,
-        target_updater=make_target_updater(cfg.agent, loss_module),
-        optimizer=make_optimizer(cfg.agent, loss_module),
+        target_updater=target_updater,
+        optimizer=optimizer,
         replay_buffer=replay_buffer,
         stored_keys=stored_keys(cfg.replay, loss_module),
-        beta_schedule=make_beta_schedule(
-            cfg.replay, replay_buffer, learning_batches * int(budget.updates_per_batch)
+        beta_schedule=make_beta_schedule(cfg.replay, replay_buffer, num_updates),
+        update_step=make_update_step(
+            loss_module,
+            optimizer,
+            target_updater,
+            float(cfg.agent.max_grad_norm),
+            compiled=compiles(cfg.agent.compile, num_updates),
         ),
     )
+
+
+#: ``agent.compile: auto`` compiles the update step for runs of at least this many updates: on
+#: this project's 2-core CPU, compiling took ~16 s and saved ~2.3 ms per update (6.0 -> 3.6 ms).
+AUTO_COMPILE_MIN_UPDATES = 20_000
+#: torch's loggers that note, while compiling on a CPU machine, that there is no CUDA runtime
+#: and that a profiler range (TorchRL's) is ignored
+COMPILE_NOTES_LOGGERS = ("torch.utils.cpp_extension", "torch._dynamo.variables.ctx_manager")
+
+
+def compiles(setting: bool | str, num_updates: int) -> bool:
+    """``agent.compile``: true, false, or ``auto`` (by the run's budget, not what is left of it,
+    so a resumed run takes the path the original took)."""
+    return num_updates >= AUTO_COMPILE_MIN_UPDATES if setting == "auto" else bool(setting)
+
+
+def make_update_step(
+    loss_module: DQNLoss,
+    optimizer: torch.optim.Optimizer,
+    target_updater: TargetNetUpdater,
+    max_grad_norm: float,
+    compiled: bool = False,
+) -> Callable[[TensorDictBase], tuple[torch.Tensor, torch.Tensor]]:
+    """One update on a replayed batch: the gradient step, then the target update; returns the
+    loss and the gradient norm before clipping.
+
+    Eager (the default): a non-finite loss or gradient is never applied (:func:`learn` raises).
+    ``compiled``: the same calls without data-dependent branches, traced by ``torch.compile`` into
+    one program (TorchRL's ``DQNLoss``, ``clip_grad_norm_``, Adam and the target updater all
+    inside); a non-finite step is applied, and :func:`learn` raises right after it, before
+    anything is written. The same maths; the floats differ from eager in the last bits (fused
+    kernels), and each process compiles afresh, so a resumed run matches an uninterrupted
+    compiled one.
+    """
+    if not compiled:
+
+        def eager_step(sample: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+            loss, grad_norm = optimisation_step(loss_module, optimizer, sample, max_grad_norm)
+            if torch.isfinite(loss) and torch.isfinite(grad_norm):
+                target_updater.step()
+            return loss, grad_norm
+
+        return eager_step
+
+    def step(sample: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        loss = loss_module(sample)["loss"]
+        optimizer.zero_grad()
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(loss_module.parameters(), max_grad_norm)
+        optimizer.step()
+        target_updater.step()
+        return loss.detach(), grad_norm
+
+    compiled_step = torch.compile(step)
+    for name in COMPILE_NOTES_LOGGERS:  # notes of no use to a user (no CUDA on a CPU machine...)
+        logging.getLogger(name).setLevel(logging.ERROR)
+
+    def quiet_step(sample: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        with warnings.catch_warnings():  # tensordict's notes while torch.compile traces
+            warnings.filterwarnings("ignore", category=UserWarning, module="tensordict")
+            warnings.filterwarnings("ignore", category=FutureWarning, module="tensordict")
+            return compiled_step(sample)
+
+    return quiet_step
 
 
 def optimisation_step(
@@ -190,7 +266,7 @@ def evaluate_greedy(
     return {name: float(np.mean(v)) for name, v in values.items()}
 
 
-def learn(parts: Parts, num_updates: int, max_grad_norm: float, frames: int) -> dict[str, float]:
+def learn(parts: Parts, num_updates: int, frames: int) -> dict[str, float]:
     """``num_updates`` Double-DQN steps on replayed batches, each followed by the target update,
     the new priorities and the beta schedule; the metrics of the last step.
 
@@ -198,14 +274,11 @@ def learn(parts: Parts, num_updates: int, max_grad_norm: float, frames: int) -> 
     """
     for _ in range(num_updates):
         sample = parts.replay_buffer.sample()
-        loss, grad_norm = optimisation_step(
-            parts.loss_module, parts.optimizer, sample, max_grad_norm
-        )
+        loss, grad_norm = parts.update_step(sample)
         if not torch.isfinite(loss):
             raise NonFiniteError(f"non-finite loss ({loss.item()}) at frame {frames}")
         if not torch.isfinite(grad_norm):
             raise NonFiniteError(f"non-finite gradient at frame {frames}")
-        parts.target_updater.step()
         update_priorities(parts.replay_buffer, sample)
         if parts.beta_schedule is not None:
             parts.beta_schedule.step()
@@ -282,7 +355,7 @@ def optimise(parts: Parts, cfg: DictConfig, counters: Counters, batch_frames: in
     warmup, metrics = int(cfg.budget.init_random_frames), {}
     if counters.frames >= warmup:
         num_updates = int(cfg.budget.updates_per_batch)
-        metrics = learn(parts, num_updates, float(cfg.agent.max_grad_norm), counters.frames)
+        metrics = learn(parts, num_updates, counters.frames)
         counters.updates += num_updates
     if counters.frames > warmup:
         parts.egreedy.step(batch_frames)

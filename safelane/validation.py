@@ -245,6 +245,11 @@ def validate_agent(cfg: Mapping[str, Any]) -> None:
     _number(cfg, "agent.max_grad_norm", lambda v: v > 0, "> 0")
     _choice(cfg, "agent.loss_function", LOSS_FUNCTIONS)
     _flag(cfg, "agent.double_dqn")
+    if _get(cfg, "agent.compile") != "auto":
+        try:
+            check_flag("agent.compile", _get(cfg, "agent.compile"))
+        except ValueError as error:
+            raise ConfigError(f"{error} (or auto)") from None
     updater = _get(cfg, "agent.target_updater")
     updater_fn, settings = _resolve(TARGET_UPDATERS, "agent.target_updater.", updater)
     _build(

@@ -221,3 +221,13 @@ def test_unknown_kinds_are_rejected_from_the_registries(compose_config):
         with pytest.raises(ConfigError, match=f"^{slot}.kind='lifo'") as error:
             validate_train_config(compose_config(f"{slot}.kind=lifo"))
         assert str(registry.names()) in str(error.value)  # the choices come from the registry
+
+
+def test_the_update_step_compiles_by_the_runs_budget():
+    """``agent.compile: auto`` compiles for long runs only (a compile costs seconds), decided by
+    the budget, so a resumed run takes its original's path."""
+    from safelane.trainer import AUTO_COMPILE_MIN_UPDATES, compiles
+
+    assert not compiles("auto", AUTO_COMPILE_MIN_UPDATES - 1)
+    assert compiles("auto", AUTO_COMPILE_MIN_UPDATES)
+    assert compiles(True, 1) and not compiles(False, 10**9)

@@ -234,6 +234,7 @@ BAD_INPUTS = [
     ("reward.lane_change_window=5.5", "reward.lane_change_window=5.5 is not an integer"),
     ("env.idm_target_speed=1e300", "env.idm_target_speed=1e+300 is out of range"),
     ("seed=4294967296", "seed=4294967296 is out of range"),
+    ("agent.compile=yes", "agent.compile='yes' is not a boolean: must be true or false (or auto)"),
 ]
 
 
@@ -263,6 +264,24 @@ def test_bad_sweep_fails_before_any_run(tmp_path, sweep, message):
     )
     assert out.returncode == 2 and message in out.stderr
     assert not sweep_dir.exists()
+
+
+def test_a_compiled_update_trains_and_resumes_exactly_after_a_sigkill(uninterrupted, tmp_path):
+    """``agent.compile=true``: the update step runs as one ``torch.compile``'d program. Each
+    process compiles afresh, and a run killed mid-learning resumes to the uninterrupted compiled
+    run's logs and weights, bit for bit; against eager, the same maths to float rounding."""
+    compiled = ["agent.compile=true"]
+    out = train(tmp_path / "reference", *compiled)
+    assert out.returncode == 0, out.stderr
+    run_dir = tmp_path / "killed"
+    kill_after_checkpoint(run_dir, 120, *compiled)
+    out = train(run_dir, *compiled)
+    assert out.returncode == 0 and "resuming" in out.stdout, out.stderr
+    assert logs(run_dir) == logs(tmp_path / "reference")
+    assert_same_weights(final_weights(run_dir), final_weights(tmp_path / "reference"))
+    eager, fast = final_weights(uninterrupted).actor, final_weights(run_dir).actor
+    for key, value in eager.items():
+        torch.testing.assert_close(fast[key], value, rtol=1e-3, atol=1e-4)
 
 
 def test_refused_resume_leaves_the_run_directory_untouched(uninterrupted):

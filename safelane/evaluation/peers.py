@@ -233,7 +233,7 @@ def check_net_arch(model: Path, data: Mapping[str, Any]) -> None:
             f"peer {model}: policy_kwargs.net_arch={str(arch)[:100]} must be at most {MAX_LAYERS} "
             f"hidden layers of 1 to {MAX_WIDTH} units"
         )
-    weights = sum(a * b for a, b in zip(arch, arch[1:]))
+    weights = sum(a * b for a, b in zip(arch[:-1], arch[1:], strict=True))
     if weights > MAX_PARAMETERS:
         raise EvaluationError(
             f"peer {model}: policy_kwargs.net_arch={arch} has {weights:,} weights between its "
