@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import shutil
 import signal
 import threading
 import time
@@ -53,6 +55,7 @@ from safelane.replay import (
 )
 from safelane.resume import Counters, RunState, checkpoint_to_resume, seed_everything
 from safelane.rollout import greedy_episode
+from safelane.validation import ConfigError
 
 
 class NonFiniteError(RuntimeError):
@@ -179,8 +182,20 @@ COMPILE_NOTES_LOGGERS = ("torch.utils.cpp_extension", "torch._dynamo.variables.c
 
 def compiles(setting: bool | str, num_updates: int) -> bool:
     """``agent.compile``: true, false, or ``auto`` (by the run's budget, not what is left of it,
-    so a resumed run takes the path the original took)."""
-    return num_updates >= AUTO_COMPILE_MIN_UPDATES if setting == "auto" else bool(setting)
+    so a resumed run takes the path the original took; eager where torch.compile cannot run:
+    on a CPU it needs a C++ compiler). ``ConfigError`` for ``true`` without one."""
+    if setting == "auto":
+        return num_updates >= AUTO_COMPILE_MIN_UPDATES and has_cpp_compiler()
+    if setting and not has_cpp_compiler():
+        raise ConfigError(
+            "agent.compile=true needs a C++ compiler for torch.compile on a CPU (g++, or $CXX): "
+            "install one or use agent.compile=false"
+        )
+    return bool(setting)
+
+
+def has_cpp_compiler() -> bool:
+    return any(shutil.which(c) for c in (os.environ.get("CXX"), "g++", "clang++") if c)
 
 
 def make_update_step(

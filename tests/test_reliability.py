@@ -35,9 +35,14 @@ def environment():
     return dict(os.environ, SDL_VIDEODRIVER="dummy")
 
 
-def train(run_dir, *args, timeout=300):
+def train(run_dir, *args, timeout=300, env=None):
     return run_script(
-        "train.py", *RUN, *args, f"hydra.run.dir={run_dir}", env=environment(), timeout=timeout
+        "train.py",
+        *RUN,
+        *args,
+        f"hydra.run.dir={run_dir}",
+        env=environment() if env is None else env,
+        timeout=timeout,
     )
 
 
@@ -333,3 +338,23 @@ def test_num_envs_must_divide_the_batch(tmp_path):
         "budget.frames_per_batch=20 is out of range: must be a multiple of env.num_envs (3)"
         in out.stderr
     )
+
+
+def test_compile_true_without_a_cpp_compiler_is_one_line_and_auto_runs_eager(tmp_path, monkeypatch):
+    """torch.compile needs a C++ compiler on a CPU: ``agent.compile=true`` without one is a
+    config error before training; ``auto`` trains eagerly."""
+    from safelane.trainer import AUTO_COMPILE_MIN_UPDATES, compiles
+
+    no_compiler = str(Path(sys.executable).parent)  # the venv's bin: python, no g++
+    out = train(
+        tmp_path / "run",
+        "agent.compile=true",
+        timeout=120,
+        env=dict(environment(), PATH=no_compiler),
+    )
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.startswith("error: agent.compile=true needs a C++ compiler")
+    assert out.stderr.count("\n") == 1 and not (tmp_path / "run").exists()
+    monkeypatch.setenv("PATH", no_compiler)
+    monkeypatch.delenv("CXX", raising=False)
+    assert not compiles("auto", AUTO_COMPILE_MIN_UPDATES)
