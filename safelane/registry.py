@@ -41,8 +41,8 @@ from torchrl.envs import Transform
 from safelane.networks import EgoAttentionQNetwork, MLPQNetwork
 from safelane.transforms import SafetyShield
 
-#: Keys that make Hydra do more than one call with plain arguments: refused anywhere in a config.
 NONE = "none"  # the kind of an optional slot left empty (no shield, no logger)
+#: Keys that make Hydra do more than one call with plain arguments: refused anywhere in a config.
 HYDRA_KEYS = ("_target_", "_args_", "_partial_", "_recursive_", "_convert_")
 PLAIN = (str, int, float, bool, type(None))
 
