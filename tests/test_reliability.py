@@ -13,6 +13,7 @@ import torch
 from conftest import REPO_ROOT, run_script
 
 from safelane.checkpoint import CheckpointError, CheckpointManager, load_agent
+from safelane.trainer import has_cpp_compiler
 
 RUN = [
     "experiment=smoke",
@@ -271,6 +272,10 @@ def test_bad_sweep_fails_before_any_run(tmp_path, sweep, message):
     assert not sweep_dir.exists()
 
 
+@pytest.mark.skipif(
+    not has_cpp_compiler(),
+    reason="torch.compile needs a C++ compiler on a CPU (the test below checks the refusal)",
+)
 def test_a_compiled_update_trains_and_resumes_exactly_after_a_sigkill(uninterrupted, tmp_path):
     """``agent.compile=true``: the update step runs as one ``torch.compile``'d program. Each
     process compiles afresh, and a run killed mid-learning resumes to the uninterrupted compiled
