@@ -106,8 +106,10 @@ def main() -> None:
         cfg = compose("config", overrides=overrides)
     try:  # as train.py would: train() itself assumes a checked config
         validate_train_config(cfg)
+        if args.num_envs > 1:
+            validate_train_config(with_num_envs(cfg, args.num_envs))
     except ConfigError as error:
-        fail(str(error))
+        fail(f"{error} (with --num-envs {args.num_envs})")
     backends = {"stock": False, "fast": True}
     measures = {
         "gym env.step": gym_steps_per_second,

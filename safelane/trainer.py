@@ -443,7 +443,7 @@ def train(cfg: DictConfig, run_dir: Path) -> dict:
                 metrics = store_batch(parts, data, counters, logs, table, recent)
                 metrics.update(optimise(parts, cfg, counters, data.numel()))
                 collector.update_policy_weights_()
-                frames, last = counters.frames, counters.frames == total_frames
+                frames, last = counters.frames, counters.frames >= total_frames
                 metrics["train/epsilon"] = parts.egreedy.eps.item()
                 metrics["time/fps"] = fps(frames)  # wall clock: the only value not deterministic
                 if parts.beta_schedule is not None:
