@@ -256,10 +256,11 @@ def _read_agent_file(path: Path) -> Mapping:
         if not zipfile.is_zipfile(path):  # torch.save's format is a zip archive
             raise ValueError("not a zip archive")
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError:  # a complete file that asks to unpickle code
+    except pickle.UnpicklingError as error:  # a complete file torch's safe unpickler refuses
         raise CheckpointError(
-            f"checkpoint {path} is not a safe SafeLane agent file: loading it would run pickled "
-            f"code, so it was not loaded (a SafeLane 0.1 checkpoint? if you trust it, convert it "
+            f"checkpoint {path} is not a safe SafeLane agent file: torch's weights-only loader "
+            f"refuses it ({_refusal(error)}): it asks to unpickle code or a value no agent file "
+            f"holds, so it was not loaded (a SafeLane 0.1 checkpoint? if you trust it, convert it "
             f"with '{CONVERT_HINT} {path}')"
         ) from None
     except Exception as error:  # torch raises several types for damaged files
@@ -281,6 +282,19 @@ def _read_agent_file(path: Path) -> Mapping:
             f"'{CONVERT_HINT} {path}'"
         )
     return state
+
+
+def _refusal(error: pickle.UnpicklingError) -> str:
+    """The reason in torch's weights-only refusal (``Unsupported global: ...``, ``Unsupported
+    operand 139``: a huge integer), without its advice to load with ``weights_only=False``."""
+    advice = ("Weights only load failed", "Please file an issue", "Check the documentation")
+    lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+    reasons = [
+        line.removeprefix("WeightsUnpickler error:").strip()
+        for line in lines
+        if not line.startswith(advice)
+    ]
+    return next((r for r in reasons if r), "an object it does not rebuild")[:200]
 
 
 def _check_entries(state: Mapping, path: Path) -> None:

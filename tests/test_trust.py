@@ -495,3 +495,10 @@ def test_a_format_2_agent_file_converts_without_unpickling(shielded, tmp_path):
     for entry in ("actor", "loss_module"):
         assert all(torch.equal(v, today[entry][k]) for k, v in getattr(agent, entry).items())
     assert convert([str(tmp_path / "new.pt"), str(tmp_path / "again.pt")]) == 2  # already today's
+
+
+def test_a_value_torchs_safe_loader_refuses_is_named_in_the_refusal(shielded, tmp_path):
+    """A 5,000-digit seed pickles with an opcode torch's weights-only loader does not take: the
+    one-line refusal says so, rather than only that the file would run code."""
+    path = crafted(shielded, tmp_path / "huge.pt", setting("seed", 10**5000))
+    assert_refused(path, "torch's weights-only loader refuses it (Unsupported operand 139)")
