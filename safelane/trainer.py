@@ -173,7 +173,8 @@ def make_parts(cfg: DictConfig) -> Parts:
 
 
 #: ``agent.compile: auto`` compiles the update step for runs of at least this many updates: on
-#: this project's 2-core CPU, compiling took ~16 s and saved ~2.3 ms per update (6.0 -> 3.6 ms).
+#: this project's 2-core CPU, compiling took 12-16 s and an update went from 6.3 to 4.4 ms
+#: (``benchmarks/profile_train.py --only update --compile``; docs/throughput.md).
 AUTO_COMPILE_MIN_UPDATES = 20_000
 #: torch's loggers that note, while compiling on a CPU machine, that there is no CUDA runtime
 #: and that a profiler range (TorchRL's) is ignored
