@@ -268,6 +268,12 @@ def _surely_separated(vehicles, positions, speed, ii, jj, dt) -> np.ndarray:
         heading[k] = v.heading
         half_len[k] = v.LENGTH / 2
         half_wid[k] = v.WIDTH / 2
+    return separated_pairs(positions, heading, speed, half_len, half_wid, ii, jj, dt)
+
+
+def separated_pairs(positions, heading, speed, half_len, half_wid, ii, jj, dt) -> np.ndarray:
+    """The test of :func:`_surely_separated` on arrays (``half_len``/``half_wid``: ``LENGTH / 2``
+    and ``WIDTH / 2`` of each vehicle, whose ``polygon`` and kinematics must be the stock ones)."""
     ha = heading[ii]
     hb = heading[jj]
     ca, sa = np.cos(ha), np.sin(ha)
@@ -286,6 +292,18 @@ def _surely_separated(vehicles, positions, speed, ii, jj, dt) -> np.ndarray:
     )
     sizes_ok = (la > 0) & (wa > 0) & (lb > 0) & (wb > 0)
     return sizes_ok & ((gap_lat > tol) | (gap_lon > tol))
+
+
+def close_pairs(positions, diagonal, speed, dt):
+    """``(ii, jj)``: the pairs ``i < j`` (row-major, i.e. in the stock order) whose stock spherical
+    pre-check ``norm(p_j - p_i) > (diag_i + diag_j) / 2 + speed_i * dt`` might fail (a vectorised,
+    conservative test; all values finite)."""
+    dx = positions[:, 0][:, None] - positions[:, 0][None, :]
+    dy = positions[:, 1][:, None] - positions[:, 1][None, :]
+    d2 = dx * dx + dy * dy
+    radius = (diagonal[:, None] + diagonal[None, :]) / 2 + (speed * dt)[:, None]
+    bound = np.maximum(radius, 0.0) * (1.0 + _REL_MARGIN) + _ABS_MARGIN
+    return np.nonzero(np.triu(d2 <= bound * bound, 1))
 
 
 class FastRoad(Road):
@@ -478,15 +496,8 @@ class FastRoad(Road):
             and math.isfinite(dt)
         ):
             return None
-        dx = positions[:, 0][:, None] - positions[:, 0][None, :]
-        dy = positions[:, 1][:, None] - positions[:, 1][None, :]
-        d2 = dx * dx + dy * dy
-        # Stock pre-check of vehicle i against j: norm > (diag_i + diag_j) / 2 + speed_i * dt
-        radius = (diagonal[:, None] + diagonal[None, :]) / 2 + (speed * dt)[:, None]
-        bound = np.maximum(radius, 0.0) * (1.0 + _REL_MARGIN) + _ABS_MARGIN
-        close = np.triu(d2 <= bound * bound, 1)
+        ii, jj = close_pairs(positions, diagonal, speed, dt)
         candidates = [[] for _ in range(n)]
-        ii, jj = np.nonzero(close)  # row-major: pairs come in the stock (i, j) order
         if ii.size:
             keep = ~_surely_separated(vehicles, positions, speed, ii, jj, dt)
             ii = ii[keep]

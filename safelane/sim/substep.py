@@ -393,57 +393,112 @@ class _Neighbours:
     def _compute(self) -> None:
         network = self.road.network
         infos = [axis_info(network.get_lane(lane[0])) for lane in self.lanes]
-        k = len(infos)
-        n_veh = self.n_veh
-        sx = np.array([i.sx for i in infos], dtype=np.float64)[:, None]
-        sy = np.array([i.sy for i in infos], dtype=np.float64)[:, None]
-        hw = np.array([i.on_lane_half_width_margin1 for i in infos], dtype=np.float64)[:, None]
-        min_s = np.array([i.on_lane_min_s for i in infos], dtype=np.float64)[:, None]
-        max_s = np.array([i.on_lane_max_s for i in infos], dtype=np.float64)[:, None]
-        S = self.data.x[None, :] - sx
-        lat = self.data.y[None, :] - sy
-        # AbstractLane.on_lane(position, s, lat, margin=1) on exact coordinates
-        on = (np.abs(lat) <= hw) & (min_s <= S) & (max_s > S)
-        ej, ep = np.nonzero(on)
-        es = S[ej, ep]
-        n_e = ej.size
-        q_s = S[:, :n_veh].ravel()
-        q_j = np.repeat(np.arange(k, dtype=np.int64), n_veh)
-        q_k = np.tile(np.arange(n_veh, dtype=np.int64), k)
-        n_q = q_s.size
-        front = np.full(n_q, -1, dtype=np.int64)
-        rear = np.full(n_q, -1, dtype=np.int64)
-        if n_e and n_q:
-            keys_j = np.concatenate([ej, q_j])
-            keys_s = np.concatenate([es, q_s])
-            kind = np.concatenate([np.ones(n_e, dtype=np.int8), np.zeros(n_q, dtype=np.int8)])
-            tie = np.concatenate([ep, np.zeros(n_q, dtype=np.int64)])
-            order = np.lexsort((tie, kind, keys_s, keys_j))  # by lane, s, query first, position
-            is_q = order >= n_e
-            ent = order[~is_q]
-            E_j = ej[ent]
-            E_s = es[ent]
-            E_p = ep[ent]
-            t = np.flatnonzero(is_q)
-            g = np.empty(n_q, dtype=np.int64)
-            g[order[is_q] - n_e] = t - np.arange(t.size)  # objects before each query
-            lane_start = np.searchsorted(E_j, np.arange(k + 1), "left")
-            bound = (E_j[1:] != E_j[:-1]) | (E_s[1:] != E_s[:-1])
-            gid = np.concatenate([[0], np.cumsum(bound)])
-            g_last = np.searchsorted(gid, gid, "right") - 1
-            g_first = np.searchsorted(gid, gid, "left")
-            start = lane_start[q_j]
-            end = lane_start[q_j + 1]
-            nan = _isnan(q_s)
-            m = g_last[np.minimum(g, n_e - 1)]
-            cand = E_p[m]
-            prev = E_p[np.maximum(m - 1, 0)]
-            nxt = E_p[g_last[np.minimum(m + 1, n_e - 1)]]
-            front = _where(cand != q_k, cand, _where(m > g, prev, _where(m + 1 < end, nxt, -1)))
-            front = _where((g < end) & ~nan, front, -1)
-            rear = _where((g > start) & ~nan, E_p[g_first[np.maximum(g - 1, 0)]], -1)
-        self.front = front.reshape(k, n_veh)
-        self.rear = rear.reshape(k, n_veh)
+        self.front, self.rear = lane_neighbours(
+            self.data.x,
+            self.data.y,
+            None,
+            self.n_veh,
+            np.array([i.sx for i in infos], dtype=np.float64),
+            np.array([i.sy for i in infos], dtype=np.float64),
+            np.array([i.on_lane_half_width_margin1 for i in infos], dtype=np.float64),
+            np.array([i.on_lane_min_s for i in infos], dtype=np.float64),
+            np.array([i.on_lane_max_s for i in infos], dtype=np.float64),
+        )
+
+
+def lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s):
+    """``(front, rear)``: ``front[j, k]``/``rear[j, k]``, the item that ``Road.neighbour_vehicles``
+    finds ahead of/behind vehicle ``k`` on lane ``j`` (``-1``: none), for items at ``(x, y)`` of
+    which the first ``n_veh`` are the vehicles (see :class:`_Neighbours`).
+
+    ``road`` (an int array, or None for one road) gives each item's road: the lanes ``sx ...
+    max_s`` are those of every road, and an item only sees the items of its own road (the
+    results of a road are the same as when it is alone)."""
+    k = sx.size
+    sx = sx[:, None]
+    sy = sy[:, None]
+    hw = hw[:, None]
+    min_s = min_s[:, None]
+    max_s = max_s[:, None]
+    S = x[None, :] - sx
+    lat = y[None, :] - sy
+    # AbstractLane.on_lane(position, s, lat, margin=1) on exact coordinates
+    on = (np.abs(lat) <= hw) & (min_s <= S) & (max_s > S)
+    ej, ep = np.nonzero(on)
+    es = S[ej, ep]
+    n_e = ej.size
+    q_s = S[:, :n_veh].ravel()
+    q_j = np.repeat(np.arange(k, dtype=np.int64), n_veh)
+    q_k = np.tile(np.arange(n_veh, dtype=np.int64), k)
+    n_keys = k
+    if road is not None:  # one lane key per (road, lane)
+        n_keys = k * (int(road.max()) + 1 if road.size else 1)
+        ej = road[ep] * k + ej
+        q_j = road[q_k] * k + q_j
+    n_q = q_s.size
+    front = np.full(n_q, -1, dtype=np.int64)
+    rear = np.full(n_q, -1, dtype=np.int64)
+    if n_e and n_q:
+        keys_j = np.concatenate([ej, q_j])
+        keys_s = np.concatenate([es, q_s])
+        kind = np.concatenate([np.ones(n_e, dtype=np.int8), np.zeros(n_q, dtype=np.int8)])
+        tie = np.concatenate([ep, np.zeros(n_q, dtype=np.int64)])
+        order = np.lexsort((tie, kind, keys_s, keys_j))  # by lane, s, query first, position
+        is_q = order >= n_e
+        ent = order[~is_q]
+        E_j = ej[ent]
+        E_s = es[ent]
+        E_p = ep[ent]
+        t = np.flatnonzero(is_q)
+        g = np.empty(n_q, dtype=np.int64)
+        g[order[is_q] - n_e] = t - np.arange(t.size)  # objects before each query
+        lane_start = np.searchsorted(E_j, np.arange(n_keys + 1), "left")
+        bound = (E_j[1:] != E_j[:-1]) | (E_s[1:] != E_s[:-1])
+        gid = np.concatenate([[0], np.cumsum(bound)])
+        g_last = np.searchsorted(gid, gid, "right") - 1
+        g_first = np.searchsorted(gid, gid, "left")
+        start = lane_start[q_j]
+        end = lane_start[q_j + 1]
+        nan = _isnan(q_s)
+        m = g_last[np.minimum(g, n_e - 1)]
+        cand = E_p[m]
+        prev = E_p[np.maximum(m - 1, 0)]
+        nxt = E_p[g_last[np.minimum(m + 1, n_e - 1)]]
+        front = _where(cand != q_k, cand, _where(m > g, prev, _where(m + 1 < end, nxt, -1)))
+        front = _where((g < end) & ~nan, front, -1)
+        rear = _where((g > start) & ~nan, E_p[g_first[np.maximum(g - 1, 0)]], -1)
+    return front.reshape(k, n_veh), rear.reshape(k, n_veh)
+
+
+def mobil_accepts(data, front, rear, me, j_new, j_old, delta):
+    """``IDMVehicle.mobil(lane j_new)`` of vehicle ``me`` on lane ``j_old`` (no route), per row:
+    its six IDM accelerations in one call (rows are independent). ``front``/``rear``: the
+    neighbour tables of :func:`lane_neighbours`; ``delta``: the deciding vehicle's ``DELTA``."""
+    cls = FastIDMVehicle
+    m = me.size
+    new_front = front[j_new, me]
+    new_rear = rear[j_new, me]
+    old_front = front[j_old, me]
+    old_rear = rear[j_old, me]
+    egos = np.concatenate([new_rear, new_rear, me, me, old_rear, old_rear])
+    fronts = np.concatenate([new_front, me, new_front, old_front, me, old_front])
+    accs = _idm_accelerations(data, egos, fronts, np.tile(delta, 6))
+    (
+        new_following_a,
+        new_following_pred_a,
+        self_pred_a,
+        self_a,
+        old_following_a,
+        old_following_pred_a,
+    ) = accs.reshape(6, m)
+    unsafe = new_following_pred_a < -cls.LANE_CHANGE_MAX_BRAKING_IMPOSED
+    jerk = (
+        self_pred_a
+        - self_a
+        + cls.POLITENESS
+        * (new_following_pred_a - new_following_a + old_following_pred_a - old_following_a)
+    )
+    return ~unsafe & ~(jerk < cls.LANE_CHANGE_MIN_ACC_GAIN)
 
 
 def _mobil_decisions(road, candidates, data: _ItemData, nb: _Neighbours, rank: dict):
@@ -452,7 +507,6 @@ def _mobil_decisions(road, candidates, data: _ItemData, nb: _Neighbours, rank: d
     target lane index or None}``. A decision only depends on kinematic state, which no ``act``
     changes; the caller applies it at the vehicle's turn in list order.
     """
-    cls = FastIDMVehicle
     network = road.network
     get_lane = network.get_lane
     rows = []  # (k, vehicle, candidate lane index)
@@ -477,38 +531,20 @@ def _mobil_decisions(road, candidates, data: _ItemData, nb: _Neighbours, rank: d
     decisions = {k: None for k, _ in candidates}
     if not rows:
         return decisions
-    m = len(rows)
     me = np.array([k for k, _, _ in rows], dtype=np.int64)
     j_new = [rank[lane_index] for _, _, lane_index in rows]
     j_old = [rank[v.lane_index] for _, v, _ in rows]
     nb.need(j_new + j_old)
-    j_new = np.array(j_new, dtype=np.int64)
-    j_old = np.array(j_old, dtype=np.int64)
-    new_front = nb.front[j_new, me]
-    new_rear = nb.rear[j_new, me]
-    old_front = nb.front[j_old, me]
-    old_rear = nb.rear[j_old, me]
     delta = np.array([v.DELTA for _, v, _ in rows], dtype=np.float64)
-    # IDMVehicle.mobil: its six accelerations for every row in one call (rows are independent)
-    egos = np.concatenate([new_rear, new_rear, me, me, old_rear, old_rear])
-    fronts = np.concatenate([new_front, me, new_front, old_front, me, old_front])
-    accs = _idm_accelerations(data, egos, fronts, np.tile(delta, 6))
-    (
-        new_following_a,
-        new_following_pred_a,
-        self_pred_a,
-        self_a,
-        old_following_a,
-        old_following_pred_a,
-    ) = accs.reshape(6, m)
-    unsafe = new_following_pred_a < -cls.LANE_CHANGE_MAX_BRAKING_IMPOSED
-    jerk = (
-        self_pred_a
-        - self_a
-        + cls.POLITENESS
-        * (new_following_pred_a - new_following_a + old_following_pred_a - old_following_a)
+    accept = mobil_accepts(
+        data,
+        nb.front,
+        nb.rear,
+        me,
+        np.array(j_new, dtype=np.int64),
+        np.array(j_old, dtype=np.int64),
+        delta,
     )
-    accept = ~unsafe & ~(jerk < cls.LANE_CHANGE_MIN_ACC_GAIN)
     for (k, _, lane_index), ok in zip(rows, accept.tolist(), strict=True):
         if ok:  # the last accepted side lane wins, as in the stock loop
             decisions[k] = lane_index
@@ -537,6 +573,38 @@ def _abort_lane_change(v, k, vehicles, cur_rank, tgt_rank, rank) -> None:
         if 0 < d < d_star:
             v.target_lane_index = v.lane_index
             break
+
+
+def idm_actions(data, front, r, jc, jt, delta, sy_t, h_t):
+    """``(steering, acceleration)`` of ``FastIDMVehicle.act`` for the vehicles ``r`` on lanes
+    ``jc`` with their (final) target lanes ``jt`` (axis lanes at ``y = sy_t``, heading ``h_t``):
+    ``steering_control`` and its clip, IDM on the front vehicle of the current lane (``front``, a
+    table of :func:`lane_neighbours`) and, while changing lane, the minimum with the target lane's."""
+    n = r.size
+    cls = FastIDMVehicle
+    speed = data.speed[r]
+    heading = data.heading[r]
+    # -- steering_control (FastIDMVehicle.steering_control on axis lanes), then act()'s clip
+    nz_speed = _not_zero(speed)
+    lateral_speed_command = -cls.KP_LATERAL * (data.y[r] - sy_t)
+    heading_command = np.arcsin(_clip(lateral_speed_command / nz_speed, -1, 1))
+    heading_ref = h_t + _clip(heading_command, -np.pi / 4, np.pi / 4)
+    heading_rate_command = cls.KP_HEADING * (((heading_ref - heading + _PI) % _TWO_PI) - _PI)
+    slip_angle = np.arcsin(_clip(cls.LENGTH / 2 / nz_speed * heading_rate_command, -1, 1))
+    steering_angle = np.arctan(2 * np.tan(slip_angle))
+    max_angle = cls.MAX_STEERING_ANGLE
+    steering = _clip(_clip(steering_angle, -max_angle, max_angle), -max_angle, max_angle)
+    # -- IDM: front vehicle on the current lane and, while changing lane, on the target lane
+    ch = np.flatnonzero(jt != jc)
+    egos = np.concatenate([r, r[ch]])
+    fronts = np.concatenate([front[jc, r], front[jt[ch], r[ch]]])
+    acc = _idm_accelerations(data, egos, fronts, np.concatenate([delta, delta[ch]]))
+    acceleration = acc[:n]
+    if ch.size:
+        acc2 = acc[n:]
+        current = acceleration[ch]
+        acceleration[ch] = _where(acc2 < current, acc2, current)
+    return steering, _clip(acceleration, -cls.ACC_MAX, cls.ACC_MAX)
 
 
 def act(road) -> bool:
@@ -633,39 +701,21 @@ def act(road) -> bool:
         return True
 
     # Phase 2: steering, front vehicles and IDM accelerations of the IDM vehicles in ``rows``.
-    n = len(rows)
-    cls = FastIDMVehicle
     r = np.array(rows, dtype=np.int64)
     jt = np.array(j_tgt, dtype=np.int64)
     jc = np.array(j_cur, dtype=np.int64)
-    speed = data.speed[r]
-    heading = data.heading[r]
-    sy_t = np.array([lane[2] for lane in lanes], dtype=np.float64)[jt]
-    h_t = np.array([lane[4] for lane in lanes], dtype=np.float64)[jt]
-    # -- steering_control (FastIDMVehicle.steering_control on axis lanes), then act()'s clip
-    nz_speed = _not_zero(speed)
-    lateral_speed_command = -cls.KP_LATERAL * (data.y[r] - sy_t)
-    heading_command = np.arcsin(_clip(lateral_speed_command / nz_speed, -1, 1))
-    heading_ref = h_t + _clip(heading_command, -np.pi / 4, np.pi / 4)
-    heading_rate_command = cls.KP_HEADING * (((heading_ref - heading + _PI) % _TWO_PI) - _PI)
-    slip_angle = np.arcsin(_clip(cls.LENGTH / 2 / nz_speed * heading_rate_command, -1, 1))
-    steering_angle = np.arctan(2 * np.tan(slip_angle))
-    max_angle = cls.MAX_STEERING_ANGLE
-    steering = _clip(_clip(steering_angle, -max_angle, max_angle), -max_angle, max_angle)
-    # -- IDM: front vehicle on the current lane and, while changing lane, on the target lane
     ch = np.flatnonzero(jt != jc)
     nb.need(j_cur + [j_tgt[c] for c in ch.tolist()])
-    egos = np.concatenate([r, r[ch]])
-    fronts = np.concatenate([nb.front[jc, r], nb.front[jt[ch], r[ch]]])
-    delta = np.array(delta, dtype=np.float64)
-    acc = _idm_accelerations(data, egos, fronts, np.concatenate([delta, delta[ch]]))
-    acceleration = acc[:n]
-    if ch.size:
-        acc2 = acc[n:]
-        current = acceleration[ch]
-        acceleration[ch] = _where(acc2 < current, acc2, current)
-    acceleration = _clip(acceleration, -cls.ACC_MAX, cls.ACC_MAX)
-
+    steering, acceleration = idm_actions(
+        data,
+        nb.front,
+        r,
+        jc,
+        jt,
+        np.array(delta, dtype=np.float64),
+        np.array([lane[2] for lane in lanes], dtype=np.float64)[jt],
+        np.array([lane[4] for lane in lanes], dtype=np.float64)[jt],
+    )
     for k, st, ac in zip(rows, steering.tolist(), acceleration.tolist(), strict=True):
         vehicles[k].action = {"steering": st, "acceleration": ac}
     return True
@@ -685,6 +735,47 @@ def _step_consts(cls: type):
 
 
 _STEP_CLASS_CONSTS: dict = {}
+
+
+def kinematics(speed, heading, x, y, steer, acc, crashed, consts, dt):
+    """``Vehicle.clip_actions`` then ``Vehicle.step`` (before ``on_state_update``) as arrays:
+    ``(acceleration, x, y, heading, speed)`` after the step. ``steer``/``acc``: the commands
+    (those of crashed vehicles already ``0.0``); ``consts``: ``(MAX_SPEED, MIN_SPEED, LENGTH / 2)``
+    per row."""
+    max_speed = consts[:, 0]
+    min_speed = consts[:, 1]
+    half_length = consts[:, 2]
+    # Vehicle.clip_actions
+    acc = _where(crashed, -1.0 * speed, acc)
+    over = speed > max_speed
+    cap = 1.0 * (max_speed - speed)
+    acc = _where(over & (cap < acc), cap, acc)
+    floor = 1.0 * (min_speed - speed)
+    acc = _where(~over & (speed < min_speed) & (floor > acc), floor, acc)
+    # Vehicle.step
+    beta = np.arctan(1 / 2 * np.tan(steer))
+    hb = heading + beta
+    new_x = x + (speed * np.cos(hb)) * dt
+    new_y = y + (speed * np.sin(hb)) * dt
+    new_heading = heading + speed * np.sin(beta) / half_length * dt
+    new_speed = speed + acc * dt
+    return acc, new_x, new_y, new_heading, new_speed
+
+
+def closest_lanes(x, y, heading, lanes):
+    """``FastRoadNetwork.get_closest_lane_index`` of every row, as ranks in ``lanes``
+    (``FastRoadNetwork._axis_lanes``), and whether a row has a NaN distance (then the rank is
+    not meaningful: the scalar method must decide)."""
+    lane_sx = np.array([lane[1] for lane in lanes])
+    lane_sy = np.array([lane[2] for lane in lanes])
+    lane_len = np.array([lane[3] for lane in lanes])
+    s = x[:, None] - lane_sx[None, :]
+    r_ = y[:, None] - lane_sy[None, :]
+    t1 = s - lane_len[None, :]
+    t2 = 0.0 - s
+    angle = np.abs(((heading - lanes[0][4] + _PI) % _TWO_PI) - _PI)
+    dist = np.abs(r_) + _where(t1 < 0, 0.0, t1) + _where(t2 < 0, 0.0, t2) + (1.0 * angle)[:, None]
+    return np.argmin(dist, axis=1), _isnan(dist).any(axis=1)
 
 
 def kinematic_step(road, dt: float) -> None:
@@ -710,9 +801,6 @@ def kinematic_step(road, dt: float) -> None:
     if not n:
         return
     consts = np.array([c[1:] for c in consts], dtype=np.float64).reshape(n, 3)
-    max_speed = consts[:, 0]
-    min_speed = consts[:, 1]
-    half_length = consts[:, 2]
     speed = np.array([v.speed for v in vehicles], dtype=np.float64)
     heading = np.array([v.heading for v in vehicles], dtype=np.float64)
     crashed = np.array([bool(v.crashed) for v in vehicles], dtype=bool)
@@ -734,33 +822,12 @@ def kinematic_step(road, dt: float) -> None:
     )
     position = np.array([v.position for v in vehicles], dtype=np.float64).reshape(n, 2)
 
-    # Vehicle.clip_actions
-    acc = _where(crashed, -1.0 * speed, acc)
-    over = speed > max_speed
-    cap = 1.0 * (max_speed - speed)
-    acc = _where(over & (cap < acc), cap, acc)
-    floor = 1.0 * (min_speed - speed)
-    acc = _where(~over & (speed < min_speed) & (floor > acc), floor, acc)
-    # Vehicle.step
-    beta = np.arctan(1 / 2 * np.tan(steer))
-    hb = heading + beta
-    new_x = position[:, 0] + (speed * np.cos(hb)) * dt
-    new_y = position[:, 1] + (speed * np.sin(hb)) * dt
-    new_heading = heading + speed * np.sin(beta) / half_length * dt
-    new_speed = speed + acc * dt
-
-    # Vehicle.on_state_update: FastRoadNetwork.get_closest_lane_index, for all vehicles at once
-    lane_sx = np.array([lane[1] for lane in lanes])
-    lane_sy = np.array([lane[2] for lane in lanes])
-    lane_len = np.array([lane[3] for lane in lanes])
-    s = new_x[:, None] - lane_sx[None, :]
-    r_ = new_y[:, None] - lane_sy[None, :]
-    t1 = s - lane_len[None, :]
-    t2 = 0.0 - s
-    angle = np.abs(((new_heading - lanes[0][4] + _PI) % _TWO_PI) - _PI)
-    dist = np.abs(r_) + _where(t1 < 0, 0.0, t1) + _where(t2 < 0, 0.0, t2) + (1.0 * angle)[:, None]
-    best = np.argmin(dist, axis=1).tolist()
-    bad = _isnan(dist).any(axis=1).tolist()
+    acc, new_x, new_y, new_heading, new_speed = kinematics(
+        speed, heading, position[:, 0], position[:, 1], steer, acc, crashed, consts, dt
+    )
+    best, bad = closest_lanes(new_x, new_y, new_heading, lanes)
+    best = best.tolist()
+    bad = bad.tolist()
     lane_objs = [network.get_lane(lane[0]) for lane in lanes]
 
     timers = [_STEP_CLASS_CONSTS[type(v)][0] for v in vehicles]
