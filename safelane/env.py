@@ -21,8 +21,8 @@ from torchrl.envs import (  # noqa: E402
 )
 
 from safelane.registry import SHIELDS, Registry  # noqa: E402
-from safelane.sim import make_highway  # noqa: E402
-from safelane.torchrl_access import refresh_action_mask  # noqa: E402
+from safelane.sim import make_highway, simulate_together  # noqa: E402
+from safelane.torchrl_access import gym_env, refresh_action_mask, serial_envs  # noqa: E402
 from safelane.transforms import (  # noqa: E402
     KINEMATICS_OBSERVATION,
     AdaptiveSafetyReward,
@@ -199,6 +199,40 @@ def observation_shape(env: EnvBase) -> tuple[int, ...]:
     return tuple(env.observation_spec[OBSERVATION].shape[-2:])
 
 
+class HighwaySerialEnv(SerialEnv):
+    """A ``SerialEnv`` of highway envs whose simulations run as one array program.
+
+    Before the sub-envs step one by one (``SerialEnv._step``), the roads of the fast ones are
+    stepped together (:func:`safelane.sim.fast.simulate_together`): each sub-env's step then only
+    observes. Each road gives the same floats as alone, so the data are a plain ``SerialEnv``'s.
+
+    Examples:
+        >>> import functools
+        >>> from hydra import compose, initialize_config_dir
+        >>> from safelane.cli import CONF_DIR
+        >>> with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        ...     cfg = compose("config", overrides=["env=highway_fast"])
+        >>> env = HighwaySerialEnv(2, functools.partial(make_base_env, dict(cfg.env)))
+        >>> _ = env.set_seed(0)
+        >>> env.rollout(3, break_when_any_done=False)["next", "reward"].shape
+        torch.Size([2, 3, 1])
+    """
+
+    def _step(self, tensordict):
+        if not self.is_closed:
+            subs = serial_envs(self)
+            stepping = tensordict.get("_step", None)
+            rows = range(len(subs))
+            if stepping is not None:
+                rows = stepping.reshape(len(subs)).nonzero().flatten().tolist()
+            actions = tensordict.get(self.action_key)
+            simulate_together(
+                [gym_env(subs[i]) for i in rows],
+                [subs[i].read_action(actions[i]) for i in rows],
+            )
+        return super()._step(tensordict)
+
+
 def make_env(
     env_cfg: Mapping[str, Any],
     reward_cfg: Mapping[str, Any],
@@ -211,14 +245,17 @@ def make_env(
     """SafeLane's env: ``TransformedEnv(GymEnv(highway-env), features + reward + statistics +
     [shield +] observation)``.
 
-    ``num_envs > 1``: a ``SerialEnv`` of that many simulations stepped in this process, batch
-    ``[num_envs]``, the transforms running once per batched step (training's ``env.num_envs``).
+    ``num_envs > 1``: a :class:`HighwaySerialEnv` of that many simulations stepped in this process
+    as one array program, batch ``[num_envs]``, the transforms running once per batched step
+    (training's ``env.num_envs``).
     """
     transforms = make_transforms(env_cfg, reward_cfg, metrics_cfg, shield_cfg)
     if num_envs == 1:
         base = make_base_env(env_cfg, device)
     else:
-        base = SerialEnv(int(num_envs), functools.partial(make_base_env, dict(env_cfg), device))
+        base = HighwaySerialEnv(
+            int(num_envs), functools.partial(make_base_env, dict(env_cfg), device)
+        )
     env = TransformedEnv(base, transforms)
     if seed is not None:
         env.set_seed(int(seed))

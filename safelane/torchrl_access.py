@@ -28,6 +28,11 @@ def gym_envs(env: EnvBase) -> list:
     return [gym_env(sub) for sub in base._envs] if isinstance(base, SerialEnv) else [base._env]
 
 
+def serial_envs(env: SerialEnv) -> list[EnvBase]:
+    """A ``SerialEnv``'s sub-envs (started), in batch order."""
+    return list(env._envs)
+
+
 def set_gym_envs(env: EnvBase, gym_envs_: list) -> None:
     """Swap the gymnasium envs under a TorchRL env (as :func:`gym_envs` lists them)."""
     base = env.base_env if hasattr(env, "base_env") else env

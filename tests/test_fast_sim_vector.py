@@ -19,7 +19,7 @@ from highway_env import utils
 from highway_env.road.road import Road
 from test_fast_sim import LATERAL, compare
 
-from safelane.sim import fast_sim_exact, make_highway, substep
+from safelane.sim import fast_sim_exact, make_highway, substep, traffic
 from safelane.sim import road as sim_road
 
 # Only an unverified highway-env version skips these: the vectorised path must be exact on every
@@ -28,6 +28,13 @@ pytestmark = pytest.mark.skipif(
     not fast_sim_exact(),
     reason=f"highway-env {highway_env.__version__}: the fast simulation is not verified for it",
 )
+
+
+@pytest.fixture(autouse=True)
+def substep_by_substep(monkeypatch):
+    """This file tests ``FastRoad``'s substep-by-substep path (``test_fast_sim_traffic.py`` the
+    decision-long arrays of ``safelane.sim.traffic``, which the fast envs use by default)."""
+    monkeypatch.setattr(traffic, "ENABLED", False)
 
 
 class _Spy:

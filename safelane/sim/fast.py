@@ -27,10 +27,12 @@ import warnings
 
 import gymnasium as gym
 import highway_env
+import numpy as np
 from highway_env.envs.common.observation import KinematicObservation
 from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
 from highway_env.road.road import Road, RoadNetwork
 
+from safelane.sim import traffic
 from safelane.sim.observation import FastKinematicObservation
 from safelane.sim.road import FastRoad, FastRoadNetwork
 from safelane.sim.vehicles import FAST_VEHICLE_CLASSES
@@ -41,6 +43,7 @@ __all__ = [
     "FastHighwayEnvFast",
     "fast_sim_exact",
     "make_highway",
+    "simulate_together",
 ]
 
 FAST_SIM_VERIFIED_VERSIONS: tuple[str, ...] = ("1.12.1",)
@@ -79,6 +82,77 @@ class _FastSimMixin:
         super().define_spaces()
         if type(self.observation_type) is KinematicObservation:
             self.observation_type.__class__ = FastKinematicObservation
+
+    def _simulate(self, action=None) -> None:
+        """Stock ``AbstractEnv._simulate``, its substeps on arrays (:mod:`safelane.sim.traffic`)
+        while no viewer renders the intermediate frames. After :func:`simulate_together`, the
+        step with the same action only observes: its simulation is done."""
+        pending = self.__dict__.pop("_sl_simulated", _NOT_PENDING)
+        if pending is not _NOT_PENDING:
+            if not np.array_equal(pending, action):
+                raise RuntimeError(
+                    f"safelane.sim: simulated with action {pending!r}, stepped with {action!r}"
+                )
+            return
+        frames = self._array_frames(action)
+        if frames is None:
+            return super()._simulate(action)
+        self._start_simulation(action)
+        (done,) = traffic.simulate([self.road], frames, 1 / self.config["simulation_frequency"])
+        self._finish_simulation(done, frames)
+
+    def _array_frames(self, action) -> int | None:
+        """The substeps of a ``_simulate(action)`` that :mod:`safelane.sim.traffic` may run, or
+        None (the stock loop runs: a viewer renders them, or the action is not due at frame 0)."""
+        config = self.config
+        frames = int(config["simulation_frequency"] // config["policy_frequency"])
+        if (
+            not traffic.ENABLED
+            or self.viewer is not None
+            or frames <= 0
+            or (action is not None and not config["manual_control"] and self.steps % frames)
+        ):
+            return None
+        return frames
+
+    def _start_simulation(self, action) -> None:
+        if action is not None and not self.config["manual_control"]:
+            self.action_type.act(action)  # the stock loop's frame 0 (steps % frames == 0)
+
+    def _finish_simulation(self, done: int, frames: int) -> None:
+        dt = 1 / self.config["simulation_frequency"]
+        for _ in range(done, frames):  # what the arrays left to the stock loop
+            self.road.act()
+            self.road.step(dt)
+        self.steps += frames
+        self.enable_auto_render = False
+
+
+_NOT_PENDING = object()
+
+
+def simulate_together(envs, actions) -> None:
+    """The simulation part of ``env.step(action)`` of several fast envs, their roads stepped as
+    one array program (:func:`safelane.sim.traffic.simulate`); each env's next ``step`` with the
+    same action then only observes (rewards, flags, infos). Each env's results are those of its
+    own ``step``: the roads do not interact. Envs that are not fast envs, or whose step the
+    arrays cannot run, simulate in their own ``step`` as usual."""
+    groups: dict[float, list] = {}
+    for env, action in zip(envs, actions, strict=True):
+        u = env.unwrapped
+        if not isinstance(u, _FastSimMixin) or "_sl_simulated" in u.__dict__:
+            continue
+        frames = u._array_frames(action)
+        if frames is None:
+            continue
+        u._start_simulation(action)
+        key = (frames, 1 / u.config["simulation_frequency"])
+        groups.setdefault(key, []).append((u, action))
+    for (frames, dt), members in groups.items():
+        done = traffic.simulate([u.road for u, _ in members], frames, dt)
+        for (u, action), n in zip(members, done, strict=True):
+            u._finish_simulation(n, frames)
+            u._sl_simulated = action
 
 
 class FastHighwayEnv(_FastSimMixin, HighwayEnv):

@@ -22,6 +22,7 @@ from highway_env.vehicle.graphics import VehicleGraphics
 
 from safelane.sim.road import register_index_safe_type
 from safelane.sim.substep import register_vector_type
+from safelane.sim.traffic import register_idm_row_type
 from safelane.sim.vehicles import FastIDMVehicle, FastMDPVehicle
 
 __all__ = ["FastLaneDecisionIDMVehicle", "IDMLongitudinal", "LaneDecisionIDMVehicle"]
@@ -59,6 +60,8 @@ class FastLaneDecisionIDMVehicle(_LaneDecisionMixin, FastIDMVehicle):
 register_index_safe_type(FastLaneDecisionIDMVehicle)  # act() moves nothing, edits no vehicle list
 # act(None) is FastIDMVehicle.act: it writes only its own decisions and action (safelane.sim.substep)
 register_vector_type(FastLaneDecisionIDMVehicle)
+# act(None) is FastIDMVehicle.act with MOBIL off (enable_lane_change = False)
+register_idm_row_type(FastLaneDecisionIDMVehicle)
 
 
 class IDMLongitudinal(gym.Wrapper):

@@ -457,8 +457,13 @@ class FastRoad(Road):
         """
         from safelane.sim import substep
 
-        vehicles = self.vehicles
         substep.kinematic_step(self, dt)
+        self._collide(dt)
+
+    def _collide(self, dt: float) -> None:
+        """The collision part of ``Road.step``: ``handle_collisions`` of every pair in the stock
+        order, except those the broad phases rule out."""
+        vehicles = self.vehicles
         candidates = self._collision_candidates(dt)
         objects = self.objects
         for i, vehicle in enumerate(vehicles):

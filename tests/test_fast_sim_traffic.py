@@ -1,0 +1,222 @@
+"""Decision-long array substeps (``safelane.sim.traffic``), alone and for several roads at once.
+
+The fast envs run their substeps there by default, so ``tests/test_fast_sim.py`` compares them
+with stock highway-env already; here the arrays are checked to be really used, each way of leaving
+them is forced, and several roads stepped as one array program (``simulate_together``,
+``HighwaySerialEnv``) are compared with stock envs stepped one by one, with resets at different
+times.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+import doctest
+import functools
+
+import highway_env
+import numpy as np
+import pytest
+import torch
+from test_fast_sim import LATERAL, assert_same_state, compare
+from torchrl.envs import SerialEnv
+
+import safelane.env
+from safelane.env import HighwaySerialEnv, make_base_env
+from safelane.sim import fast_sim_exact, make_highway, simulate_together, traffic
+
+pytestmark = pytest.mark.skipif(
+    not fast_sim_exact(),
+    reason=f"highway-env {highway_env.__version__}: the fast simulation is not verified for it",
+)
+
+
+class _Spy:
+    """Count the substeps run on arrays and why roads left them."""
+
+    def __init__(self, monkeypatch):
+        self.counts = {"roads": 0, "substeps": 0, "arrays": 0, "lane_end": 0}
+        self.counts.update(narrow=0, collision=0)
+        self.counts.update(mobil=0, abort=0)
+        simulate = traffic.simulate
+        lane_ends = traffic._lane_ends
+        collide = traffic._collide
+        abort = traffic._abort_lane_changes
+        accepts = traffic.mobil_accepts
+
+        def spy_simulate(roads, frames, dt):
+            done = simulate(roads, frames, dt)
+            self.counts["roads"] += len(roads)
+            self.counts["substeps"] += frames * len(roads)
+            self.counts["arrays"] += sum(done)
+            return done
+
+        def spy_lane_ends(t):
+            out = lane_ends(t)
+            self.counts["lane_end"] += len(out)
+            return out
+
+        def spy_collide(t, r, pairs, dt):
+            out = collide(t, r, pairs, dt)
+            self.counts["narrow"] += len(pairs)
+            self.counts["collision"] += bool(out)
+            return out
+
+        def spy_abort(t, data, changing, target):
+            before = target.copy()
+            abort(t, data, changing, target)
+            self.counts["abort"] += int((before != target).sum())
+
+        def spy_accepts(*args):
+            out = accepts(*args)
+            self.counts["mobil"] += int(out.sum())
+            return out
+
+        monkeypatch.setattr(traffic, "simulate", spy_simulate)
+        monkeypatch.setattr(traffic, "_lane_ends", spy_lane_ends)
+        monkeypatch.setattr(traffic, "_collide", spy_collide)
+        monkeypatch.setattr(traffic, "_abort_lane_changes", spy_abort)
+        monkeypatch.setattr(traffic, "mobil_accepts", spy_accepts)
+
+
+@pytest.mark.parametrize(
+    "env_id, config, seed, steps, idm",
+    [
+        ("highway-v0", {"action": LATERAL, "duration": 8}, 31, 10, 30.0),
+        ("highway-v0", {"duration": 6, "vehicles_count": 70}, 32, 8, None),
+        ("highway-fast-v0", {"vehicles_count": 50, "vehicles_density": 2.5}, 33, 30, None),
+    ],
+    ids=["v0-idm-ego", "v0-70veh", "fast-dense"],
+)
+def test_decisions_run_on_arrays_and_match_stock(monkeypatch, env_id, config, seed, steps, idm):
+    spy = _Spy(monkeypatch)
+    compare(env_id, config, seed, steps=steps, idm_target_speed=idm)
+    c = spy.counts
+    assert c["roads"] >= steps, c  # every step of the fast env went through the arrays
+    assert c["arrays"] >= 0.8 * c["substeps"], c
+    assert c["mobil"] > 0, c
+    if env_id == "highway-fast-v0":  # dense: pairs close enough for the narrow phase, crashes
+        assert c["narrow"] > 0 and c["collision"] > 0 and c["abort"] > 0, c
+
+
+def test_without_the_arrays_the_same_trajectories(monkeypatch):
+    monkeypatch.setattr(traffic, "ENABLED", False)
+    spy = _Spy(monkeypatch)
+    compare("highway-v0", {"action": LATERAL, "duration": 4}, 34, steps=5, idm_target_speed=30.0)
+    assert spy.counts["roads"] == 0
+
+
+def _lockstep(stock_envs, fast_envs, seeds, steps, rng, edit=None):
+    """Step stock envs one by one and fast envs together; compare everything after each step.
+    An env whose episode ends is reset with the next seed (so resets come at different times)."""
+    seeds = list(seeds)
+    resets = 0
+    for stock, fast in zip(stock_envs, fast_envs, strict=True):
+        seed = seeds.pop(0)
+        obs_s, _ = stock.reset(seed=seed)
+        obs_f, _ = fast.reset(seed=seed)
+        if edit is not None:
+            edit(stock)
+            edit(fast)
+        assert obs_s.tobytes() == obs_f.tobytes()
+    n_actions = int(fast_envs[0].action_space.n)
+    for step in range(steps):
+        actions = [int(a) for a in rng.integers(n_actions, size=len(fast_envs))]
+        simulate_together(fast_envs, actions)
+        for k, (stock, fast, action) in enumerate(zip(stock_envs, fast_envs, actions, strict=True)):
+            out_s = stock.step(action)
+            out_f = fast.step(action)
+            where = f"env {k}, step {step}"
+            assert out_s[0].tobytes() == out_f[0].tobytes(), f"observation differs at {where}"
+            assert out_s[1:4] == out_f[1:4], f"reward or flags differ at {where}"
+            assert out_s[4] == out_f[4], f"info differs at {where}"
+            assert_same_state(stock, fast, where)
+            if out_s[2] or out_s[3]:
+                seed = seeds.pop(0)
+                stock.reset(seed=seed)
+                fast.reset(seed=seed)
+                resets += 1
+    return resets
+
+
+@pytest.mark.parametrize("n", [1, 2, 8])
+def test_roads_stepped_together_match_stock_one_by_one(n):
+    config = {"action": LATERAL, "vehicles_count": 25, "vehicles_density": 1.5, "duration": 12}
+    make = functools.partial(make_highway, "highway-fast-v0", config, idm_target_speed=30.0)
+    stock = [make(fast_sim=False) for _ in range(n)]
+    fast = [make(fast_sim=True) for _ in range(n)]
+    rng = np.random.default_rng(n)
+    resets = _lockstep(stock, fast, range(100 * n, 100 * n + 200), 16, rng)
+    if n > 1:
+        assert resets > 0  # some roads restarted while the others went on
+
+
+def test_highway_v0_roads_stepped_together_match_stock():
+    config = {"duration": 3}
+    stock = [make_highway("highway-v0", config, fast_sim=False) for _ in range(2)]
+    fast = [make_highway("highway-v0", config, fast_sim=True) for _ in range(2)]
+    _lockstep(stock, fast, range(40, 60), 4, np.random.default_rng(2))
+
+
+def test_a_road_at_its_lane_ends_leaves_the_arrays_and_matches_stock(monkeypatch):
+    """Vehicles past the end of their lane: ``follow_road`` acts, so the road leaves the arrays
+    before that substep (the stock loop runs it) while the other road stays on them."""
+
+    def to_the_end(env):
+        vehicles = env.unwrapped.road.vehicles
+        shift = 9995.0 - max(float(v.position[0]) for v in vehicles)
+        for v in vehicles:
+            v.position[0] += shift
+
+    spy = _Spy(monkeypatch)
+    config = {"vehicles_count": 15, "duration": 10}
+    stock = [make_highway("highway-fast-v0", config, fast_sim=False) for _ in range(2)]
+    fast = [make_highway("highway-fast-v0", config, fast_sim=True) for _ in range(2)]
+    edits = iter([to_the_end, to_the_end, None, None])
+
+    def edit(env):
+        f = next(edits)
+        if f is not None:
+            f(env)
+
+    _lockstep(stock, fast, range(7, 30), 6, np.random.default_rng(3), edit=edit)
+    assert spy.counts["lane_end"] > 0, spy.counts
+    assert spy.counts["arrays"] > 0, spy.counts
+
+
+def test_a_step_with_another_action_than_simulated_is_refused():
+    env = make_highway("highway-fast-v0", {"vehicles_count": 10})
+    env.reset(seed=0)
+    simulate_together([env], [1])
+    with pytest.raises(RuntimeError, match="simulated with action"):
+        env.step(0)
+
+
+def _serial_rollout(cls, env_cfg, seed):
+    env = cls(3, functools.partial(make_base_env, env_cfg))
+    env.set_seed(seed)
+    torch.manual_seed(seed)
+    data = env.rollout(40, break_when_any_done=False)
+    env.close()
+    return data
+
+
+def test_highway_serial_env_gives_a_serial_envs_data(compose_config):
+    """SafeLane's batched env (``env.num_envs > 1``) against TorchRL's ``SerialEnv`` of the same
+    envs: the same rollout, partial resets included."""
+    cfg = compose_config("env=highway_fast", "env.vehicles_count=25", "env.vehicles_density=2")
+    env_cfg = dict(cfg.env)
+    batched = _serial_rollout(HighwaySerialEnv, env_cfg, 11)
+    serial = _serial_rollout(SerialEnv, env_cfg, 11)
+    assert batched["next", "done"].sum() >= 2  # envs reset at different times
+    assert (batched == serial).all()
+
+
+def test_highway_serial_env_docstring():
+    runner = doctest.DocTestRunner(verbose=False)
+    finder = doctest.DocTestFinder()
+    for test in finder.find(HighwaySerialEnv, "HighwaySerialEnv", globs=dict(vars(safelane.env))):
+        runner.run(test)
+    assert runner.tries > 0 and runner.failures == 0
