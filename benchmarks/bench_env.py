@@ -3,10 +3,14 @@
 Usage::
 
     python benchmarks/bench_env.py [--runs 3] [--steps 30] [--scenarios v0,v0-lateral,fast-v0,v0-80,v0-120]
+    python benchmarks/bench_env.py --batched 16     # also N fast envs stepped as one array program
 
 Each run resets both envs with the same seed and plays the same random actions (restarting the
 episode when it ends). The stock and fast runs of a scenario alternate, so that background load
 affects both alike. Medians over runs are printed as a Markdown table with the ratio fast/stock.
+With ``--batched N``, also ``N`` fast envs whose roads step together
+(:func:`safelane.sim.simulate_together`, what ``env.num_envs=N`` runs), as env steps/s over all of
+them, and its ratio to stock.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import highway_env
 import numpy as np
 
 from safelane.cli import positive_int
-from safelane.sim import fast_sim_exact, make_highway
+from safelane.sim import fast_sim_exact, make_highway, simulate_together
 
 LATERAL = {"type": "DiscreteMetaAction", "longitudinal": False}
 
@@ -56,6 +60,28 @@ def steps_per_second(env_id: str, config: dict, fast: bool, steps: int, seed: in
     return steps / elapsed
 
 
+def batched_steps_per_second(env_id: str, config: dict, n: int, steps: int, seed: int) -> float:
+    """Env steps/s of ``n`` fast envs stepped together (``steps`` batched steps; resets untimed)."""
+    envs = [make_highway(env_id, config, fast_sim=True) for _ in range(n)]
+    for k, env in enumerate(envs):
+        env.reset(seed=seed * 1000 + k)
+    n_actions = int(envs[0].action_space.n)
+    rng = np.random.default_rng(seed)
+    elapsed = 0.0
+    for _ in range(steps):
+        actions = [int(a) for a in rng.integers(n_actions, size=n)]
+        t0 = time.perf_counter()
+        simulate_together(envs, actions)
+        outs = [env.step(a) for env, a in zip(envs, actions, strict=True)]
+        elapsed += time.perf_counter() - t0
+        for env, (_, _, terminated, truncated, _) in zip(envs, outs, strict=True):
+            if terminated or truncated:
+                env.reset(seed=int(rng.integers(2**31)))
+    for env in envs:
+        env.close()
+    return n * steps / elapsed
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -72,6 +98,12 @@ def main(argv: list[str] | None = None) -> int:
         default=",".join(SCENARIOS),
         help="comma-separated subset of: " + ",".join(SCENARIOS),
     )
+    parser.add_argument(
+        "--batched",
+        type=positive_int,
+        default=None,
+        help="also N fast envs stepped as one array program",
+    )
     args = parser.parse_args(argv)
     names = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     unknown = [n for n in names if n not in SCENARIOS]
@@ -87,18 +119,32 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         label, env_id, config, mult = SCENARIOS[name]
         steps = max(3, round(args.steps * mult))
-        stock, fast = [], []
+        stock, fast, batched = [], [], []
         for run in range(args.runs):
             stock.append(steps_per_second(env_id, config, False, steps, seed=run))
             fast.append(steps_per_second(env_id, config, True, steps, seed=run))
+            if args.batched:
+                batched.append(
+                    batched_steps_per_second(env_id, config, args.batched, steps, seed=run)
+                )
         s, f = statistics.median(stock), statistics.median(fast)
-        rows.append((label, steps, s, f, f / s))
+        b = statistics.median(batched) if batched else None
+        rows.append((label, steps, s, f, f / s, b))
         print(f"  done: {label}", file=sys.stderr, flush=True)
 
-    print("| scenario | steps/run | stock steps/s | fast steps/s | fast/stock |")
-    print("|---|---:|---:|---:|---:|")
-    for name, steps, s, f, ratio in rows:
-        print(f"| {name} | {steps} | {s:.1f} | {f:.1f} | {ratio:.1f}x |")
+    n = args.batched
+    head = "| scenario | steps/run | stock steps/s | fast steps/s | fast/stock |"
+    rule = "|---|---:|---:|---:|---:|"
+    if n:
+        head += f" fast x{n} steps/s | fast x{n}/stock |"
+        rule += "---:|---:|"
+    print(head)
+    print(rule)
+    for name, steps, s, f, ratio, b in rows:
+        line = f"| {name} | {steps} | {s:.1f} | {f:.1f} | {ratio:.1f}x |"
+        if n:
+            line += f" {b:.1f} | {b / s:.1f}x |"
+        print(line)
     return 0
 
 

@@ -16,13 +16,12 @@ from torchrl.envs import (  # noqa: E402
     Compose,
     EnvBase,
     GymWrapper,
-    SerialEnv,
     TransformedEnv,
 )
 
 from safelane.registry import SHIELDS, Registry  # noqa: E402
-from safelane.sim import make_highway, simulate_together  # noqa: E402
-from safelane.torchrl_access import gym_env, refresh_action_mask, serial_envs  # noqa: E402
+from safelane.sim import make_highway  # noqa: E402
+from safelane.torchrl_access import HighwaySerialEnv, refresh_action_mask  # noqa: E402
 from safelane.transforms import (  # noqa: E402
     KINEMATICS_OBSERVATION,
     AdaptiveSafetyReward,
@@ -197,40 +196,6 @@ def apply_action_mask(env: TransformedEnv, step) -> None:
 def observation_shape(env: EnvBase) -> tuple[int, ...]:
     """The network's observation shape: ``(vehicles, features)``."""
     return tuple(env.observation_spec[OBSERVATION].shape[-2:])
-
-
-class HighwaySerialEnv(SerialEnv):
-    """A ``SerialEnv`` of highway envs whose simulations run as one array program.
-
-    Before the sub-envs step one by one (``SerialEnv._step``), the roads of the fast ones are
-    stepped together (:func:`safelane.sim.fast.simulate_together`): each sub-env's step then only
-    observes. Each road gives the same floats as alone, so the data are a plain ``SerialEnv``'s.
-
-    Examples:
-        >>> import functools
-        >>> from hydra import compose, initialize_config_dir
-        >>> from safelane.cli import CONF_DIR
-        >>> with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
-        ...     cfg = compose("config", overrides=["env=highway_fast"])
-        >>> env = HighwaySerialEnv(2, functools.partial(make_base_env, dict(cfg.env)))
-        >>> _ = env.set_seed(0)
-        >>> env.rollout(3, break_when_any_done=False)["next", "reward"].shape
-        torch.Size([2, 3, 1])
-    """
-
-    def _step(self, tensordict):
-        if not self.is_closed:
-            subs = serial_envs(self)
-            stepping = tensordict.get("_step", None)
-            rows = range(len(subs))
-            if stepping is not None:
-                rows = stepping.reshape(len(subs)).nonzero().flatten().tolist()
-            actions = tensordict.get(self.action_key)
-            simulate_together(
-                [gym_env(subs[i]) for i in rows],
-                [subs[i].read_action(actions[i]) for i in rows],
-            )
-        return super()._step(tensordict)
 
 
 def make_env(

@@ -9,6 +9,8 @@ from __future__ import annotations
 from tensordict import TensorDictBase
 from torchrl.envs import ActionMask, EnvBase, SerialEnv
 
+from safelane.sim import simulate_together
+
 
 def gym_env(env: EnvBase):
     """The gymnasium env under a (transformed) TorchRL ``GymEnv``/``GymWrapper``."""
@@ -26,11 +28,6 @@ def gym_envs(env: EnvBase) -> list:
     """The gymnasium envs under a (transformed) TorchRL env: one, or each of a ``SerialEnv``'s."""
     base = env.base_env if hasattr(env, "base_env") else env
     return [gym_env(sub) for sub in base._envs] if isinstance(base, SerialEnv) else [base._env]
-
-
-def serial_envs(env: SerialEnv) -> list[EnvBase]:
-    """A ``SerialEnv``'s sub-envs (started), in batch order."""
-    return list(env._envs)
 
 
 def set_gym_envs(env: EnvBase, gym_envs_: list) -> None:
@@ -52,3 +49,38 @@ def refresh_action_mask(transform: ActionMask, step: TensorDictBase) -> None:
     """Give the env's action spec the mask of ``step`` (a restored collector step), as
     ``ActionMask`` does after every step (its ``_call``: TorchRL has no public way)."""
     transform._call(step)
+
+
+class HighwaySerialEnv(SerialEnv):
+    """A ``SerialEnv`` of highway envs whose simulations run as one array program.
+
+    Before the sub-envs step one by one (``SerialEnv._step``), the roads of the fast ones are
+    stepped together (:func:`safelane.sim.fast.simulate_together`): each sub-env's step then only
+    observes. Each road gives the same floats as alone, so the data are a plain ``SerialEnv``'s.
+
+    Examples:
+        >>> import functools
+        >>> from hydra import compose, initialize_config_dir
+        >>> from safelane.cli import CONF_DIR
+        >>> from safelane.env import make_base_env
+        >>> with initialize_config_dir(str(CONF_DIR), version_base="1.3"):
+        ...     cfg = compose("config", overrides=["env=highway_fast"])
+        >>> env = HighwaySerialEnv(2, functools.partial(make_base_env, dict(cfg.env)))
+        >>> _ = env.set_seed(0)
+        >>> env.rollout(3, break_when_any_done=False)["next", "reward"].shape
+        torch.Size([2, 3, 1])
+    """
+
+    def _step(self, tensordict):
+        if not self.is_closed:
+            subs = self._envs
+            stepping = tensordict.get("_step", None)
+            rows = range(len(subs))
+            if stepping is not None:
+                rows = stepping.reshape(len(subs)).nonzero().flatten().tolist()
+            actions = tensordict.get(self.action_key)
+            simulate_together(
+                [gym_env(subs[i]) for i in rows],
+                [subs[i].read_action(actions[i]) for i in rows],
+            )
+        return super()._step(tensordict)

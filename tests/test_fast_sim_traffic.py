@@ -23,9 +23,10 @@ import torch
 from test_fast_sim import LATERAL, assert_same_state, compare
 from torchrl.envs import SerialEnv
 
-import safelane.env
-from safelane.env import HighwaySerialEnv, make_base_env
+import safelane.torchrl_access
+from safelane.env import make_base_env
 from safelane.sim import fast_sim_exact, make_highway, simulate_together, traffic
+from safelane.torchrl_access import HighwaySerialEnv
 
 pytestmark = pytest.mark.skipif(
     not fast_sim_exact(),
@@ -217,6 +218,8 @@ def test_highway_serial_env_gives_a_serial_envs_data(compose_config):
 def test_highway_serial_env_docstring():
     runner = doctest.DocTestRunner(verbose=False)
     finder = doctest.DocTestFinder()
-    for test in finder.find(HighwaySerialEnv, "HighwaySerialEnv", globs=dict(vars(safelane.env))):
+    for test in finder.find(
+        HighwaySerialEnv, "HighwaySerialEnv", globs=dict(vars(safelane.torchrl_access))
+    ):
         runner.run(test)
     assert runner.tries > 0 and runner.failures == 0
