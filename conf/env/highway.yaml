@@ -11,7 +11,8 @@ longitudinal: auto      # the ego's speed: idm (IDM brakes for leaders; the agen
                         # (the paper's constant target speed; meta: the agent's FASTER/SLOWER);
                         # auto: idm with lateral actions, fixed with meta
 idm_target_speed: 30.0  # [m/s] IDM's desired speed, with longitudinal idm
-num_envs: 1             # training collects from this many simulations at once (a SerialEnv, one process);
+num_envs: 1             # training collects from this many simulations at once (one process, their roads
+                        # stepped as one array program: safelane.sim.traffic);
                         # evaluation always runs one
 fast_sim: true          # SafeLane's accelerated simulation, bit-identical to highway-env's (false: stock)
 observation_vehicles: 10  # rows of the Kinematics observation (ego first)
