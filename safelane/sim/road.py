@@ -294,16 +294,18 @@ def separated_pairs(positions, heading, speed, half_len, half_wid, ii, jj, dt) -
     return sizes_ok & ((gap_lat > tol) | (gap_lon > tol))
 
 
-def close_pairs(positions, diagonal, speed, dt):
-    """``(ii, jj)``: the pairs ``i < j`` (row-major, i.e. in the stock order) whose stock spherical
-    pre-check ``norm(p_j - p_i) > (diag_i + diag_j) / 2 + speed_i * dt`` might fail (a vectorised,
-    conservative test; all values finite)."""
-    dx = positions[:, 0][:, None] - positions[:, 0][None, :]
-    dy = positions[:, 1][:, None] - positions[:, 1][None, :]
+def close_pairs(x, y, diagonal, speed, dt):
+    """The pairs ``i < j`` (row-major, i.e. in the stock order) whose stock spherical pre-check
+    ``norm(p_j - p_i) > (diag_i + diag_j) / 2 + speed_i * dt`` might fail (a vectorised,
+    conservative test), as ``np.nonzero`` indices. The arrays are ``[..., vehicle]``: each
+    leading index (a road) pairs its own vehicles only; a NaN coordinate is never close."""
+    dx = x[..., :, None] - x[..., None, :]
+    dy = y[..., :, None] - y[..., None, :]
     d2 = dx * dx + dy * dy
-    radius = (diagonal[:, None] + diagonal[None, :]) / 2 + (speed * dt)[:, None]
+    radius = (diagonal[..., :, None] + diagonal[..., None, :]) / 2 + (speed * dt)[..., :, None]
     bound = np.maximum(radius, 0.0) * (1.0 + _REL_MARGIN) + _ABS_MARGIN
-    return np.nonzero(np.triu(d2 <= bound * bound, 1))
+    n = x.shape[-1]
+    return np.nonzero(np.triu(np.ones((n, n), dtype=bool), 1) & (d2 <= bound * bound))
 
 
 class FastRoad(Road):
@@ -501,7 +503,7 @@ class FastRoad(Road):
             and math.isfinite(dt)
         ):
             return None
-        ii, jj = close_pairs(positions, diagonal, speed, dt)
+        ii, jj = close_pairs(positions[:, 0], positions[:, 1], diagonal, speed, dt)
         candidates = [[] for _ in range(n)]
         if ii.size:
             keep = ~_surely_separated(vehicles, positions, speed, ii, jj, dt)

@@ -37,13 +37,7 @@ import numpy as np
 from highway_env.vehicle.objects import RoadObject
 
 from safelane.sim import substep
-from safelane.sim.road import (
-    _ABS_MARGIN,
-    _REL_MARGIN,
-    FastRoad,
-    FastRoadNetwork,
-    separated_pairs,
-)
+from safelane.sim.road import FastRoad, FastRoadNetwork, close_pairs, separated_pairs
 from safelane.sim.substep import (
     _IDM_CONSTANTS,
     _STEP_CONSTANTS,
@@ -139,24 +133,28 @@ class _Lanes:
         limits = [lane.speed_limit for lane in objs]
         self.has_limit = np.array([lim is not None for lim in limits], dtype=bool)
         self.limit = np.array([0.0 if lim is None else lim for lim in limits], dtype=f64)
-        n = len(lanes)
-        self.n = n
+        self.n = len(lanes)
+        # roads batched together must have the same lanes (the arrays above are shared)
         self.key = (
             tuple(self.index),
             *(
                 a.tobytes()
-                for a in (self.sx, self.sy, self.heading, self.hw, self.min_s, self.max_s)
+                for a in (
+                    self.sx,
+                    self.sy,
+                    self.heading,
+                    self.hw,
+                    self.min_s,
+                    self.max_s,
+                    self.after_end,
+                    self.reach_lat,
+                    self.reach_s,
+                    self.forbidden,
+                    self.has_limit,
+                    self.limit,
+                )
             ),
-            self.after_end.tobytes(),
-            self.reach_lat.tobytes(),
-            self.reach_s.tobytes(),
-            self.forbidden.tobytes(),
-            self.has_limit.tobytes(),
-            self.limit.tobytes(),
         )
-        for lane in objs:
-            # widths that vary along the lane are not StraightLane's
-            self.ok &= type(lane).width_at is type(objs[0]).width_at
 
 
 def _road_arrays(road):
@@ -222,7 +220,6 @@ def _road_arrays(road):
                 j,
                 t,
                 v.diagonal,
-                v.LENGTH / 2,
                 v.WIDTH / 2,
                 *_step_consts(type(v))[1:],
                 impact is not None,
@@ -257,54 +254,43 @@ class _Kinematic:
 class _Traffic:
     """The vehicles of several roads as arrays (rows road after road)."""
 
-    FIELDS = (
-        "x",
-        "y",
-        "heading",
-        "speed",
-        "target_speed",
-        "delta",
-        "timer",
-        "crashed",
-        "idm",
-        "lane_change",
-        "lane",
-        "target",
-        "diagonal",
-        "half_len",
-        "half_wid",
-        "max_speed",
-        "min_speed",
-        "half_length",
-        "has_impact",
-        "impact_x",
-        "impact_y",
-        "road",
-        "row",
-        "target0",
-        "steer",
-        "acc",
-    )
+    #: One column per entry of :func:`_road_arrays`' rows, with its dtype.
+    ROW_FIELDS = {
+        "x": np.float64,
+        "y": np.float64,
+        "heading": np.float64,
+        "speed": np.float64,
+        "target_speed": np.float64,
+        "delta": np.float64,
+        "timer": np.float64,
+        "crashed": bool,
+        "idm": bool,
+        "lane_change": bool,
+        "lane": np.int64,
+        "target": np.int64,
+        "diagonal": np.float64,
+        "half_wid": np.float64,
+        "max_speed": np.float64,
+        "min_speed": np.float64,
+        "half_length": np.float64,
+        "has_impact": bool,
+        "impact_x": np.float64,
+        "impact_y": np.float64,
+    }
+    FIELDS = (*ROW_FIELDS, "road", "row", "target0", "steer", "acc", "consts")
 
     def __init__(self, roads, lanes, rows_per_road) -> None:
         self.roads = roads
         self.lanes = lanes
         rows = [row for rows in rows_per_road for row in rows]
         n = len(rows)
-        cols = list(zip(*rows, strict=True)) if n else [()] * 21
-        f64 = np.float64
-        for name, col in zip(self.FIELDS[:21], cols, strict=True):
-            dtype = bool if name in ("crashed", "idm", "lane_change", "has_impact") else f64
-            if name in ("lane", "target"):
-                dtype = np.int64
+        cols = list(zip(*rows, strict=True)) if n else [()] * len(self.ROW_FIELDS)
+        for (name, dtype), col in zip(self.ROW_FIELDS.items(), cols, strict=True):
             setattr(self, name, np.array(col, dtype=dtype).reshape(n))
-        self.road = np.repeat(
-            np.arange(len(roads), dtype=np.int64), [len(rows) for rows in rows_per_road]
-        )
-        self.row = np.concatenate(
-            [np.arange(len(rows), dtype=np.int64) for rows in rows_per_road] + [np.zeros(0, int)]
-        )
-        self.target0 = self.target.copy()
+        counts = [len(rows) for rows in rows_per_road]
+        self.road = np.repeat(np.arange(len(roads), dtype=np.int64), counts)
+        self.row = np.arange(n, dtype=np.int64) - np.repeat(np.cumsum([0, *counts[:-1]]), counts)
+        self.target0 = self.target.copy()  # written back only where it changed
         self.steer = np.zeros(n)
         self.acc = np.zeros(n)
         self.consts = np.stack([self.max_speed, self.min_speed, self.half_length], axis=1)
@@ -312,7 +298,6 @@ class _Traffic:
     def keep(self, mask) -> None:
         for name in self.FIELDS:
             setattr(self, name, getattr(self, name)[mask])
-        self.consts = self.consts[mask]
 
     def write_back(self, r: int, acted: bool) -> None:
         """Write road ``r``'s rows into its vehicle objects (``acted``: with their actions)."""
@@ -530,10 +515,9 @@ def _scalar_act(t: _Traffic, k: int) -> tuple[float, float]:
 
 def _step(t: _Traffic, dt: float) -> None:
     """``Vehicle.step`` of every vehicle (``IDMVehicle.step`` adds ``dt`` to the timer first)."""
-    steer = np.where(t.crashed, 0.0, t.steer)
-    acc = np.where(t.crashed, 0.0, t.acc)
+    steer = np.where(t.crashed, 0.0, t.steer)  # clip_actions; kinematics sets the acceleration
     acc, x, y, heading, speed = kinematics(
-        t.speed, t.heading, t.x, t.y, steer, acc, t.crashed, t.consts, dt
+        t.speed, t.heading, t.x, t.y, steer, t.acc, t.crashed, t.consts, dt
     )
     t.timer = np.where(t.idm, t.timer + dt, t.timer)
     if t.has_impact.any():  # Vehicle.step: position += v * dt, then += impact; crashed
@@ -583,18 +567,12 @@ def _close_pairs(t: _Traffic, dt: float):
     y = padded(np.where(finite, t.y, np.nan), np.nan)
     diagonal = padded(t.diagonal, 0.0)
     speed = padded(t.speed, 0.0)
-    # close_pairs, per road (the same expressions)
-    dx = x[:, :, None] - x[:, None, :]
-    dy = y[:, :, None] - y[:, None, :]
-    d2 = dx * dx + dy * dy
-    radius = (diagonal[:, :, None] + diagonal[:, None, :]) / 2 + (speed * dt)[:, :, None]
-    bound = np.maximum(radius, 0.0) * (1.0 + _REL_MARGIN) + _ABS_MARGIN
-    rr, ii, jj = np.nonzero(np.triu(np.ones((width, width), dtype=bool), 1) & (d2 <= bound * bound))
+    rr, ii, jj = close_pairs(x, y, diagonal, speed, dt)
     if rr.size:
         gi = grid[rr, ii]
         gj = grid[rr, jj]
         positions = np.stack([t.x, t.y], axis=1)
-        sep = separated_pairs(positions, t.heading, t.speed, t.half_len, t.half_wid, gi, gj, dt)
+        sep = separated_pairs(positions, t.heading, t.speed, t.half_length, t.half_wid, gi, gj, dt)
         pairs: dict[int, list] = {}
         for i, j in zip(gi[~sep].tolist(), gj[~sep].tolist(), strict=True):
             pairs.setdefault(int(t.road[i]), []).append((i, j))
