@@ -1,10 +1,12 @@
-"""One greedy episode: the single rollout used by in-training evaluation and by ``evaluate.py``."""
+"""Greedy episodes: the rollouts of in-training evaluation and of ``evaluate.py``."""
 
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase, ExplorationType, set_exploration_type
+
+from safelane.torchrl_access import sub_envs
 
 MAX_STEPS = 10_000  # a safety cap: highway-env truncates at its duration long before
 
@@ -20,3 +22,25 @@ def greedy_episode(env: EnvBase, policy, seed: int, max_steps: int = MAX_STEPS) 
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         rollout = env.rollout(int(max_steps), policy, break_when_any_done=True)
     return rollout["next"][-1]
+
+
+def greedy_episodes(
+    env: EnvBase, policy, seeds: list[int], max_steps: int = MAX_STEPS
+) -> TensorDictBase:
+    """:func:`greedy_episode` of every seed at once, on a batched env with one sub-env per seed
+    (``make_env(..., num_envs=len(seeds))``, whose roads step as one array program); returns the
+    last step of each episode, ``[len(seeds)]``, the same as :func:`greedy_episode` gives.
+
+    Each sub-env is seeded as :func:`greedy_episode` seeds its env; an env whose episode ended is
+    not stepped again (TorchRL's partial steps), so each episode is the same as alone.
+    """
+    subs = sub_envs(env)
+    if len(subs) != len(seeds):
+        raise ValueError(f"{len(seeds)} seeds for {len(subs)} envs")
+    for sub, seed in zip(subs, seeds, strict=True):
+        sub.set_seed(int(seed))
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        rollout = env.rollout(
+            int(max_steps), policy, break_when_any_done=False, break_when_all_done=True
+        )
+    return rollout["next"][:, -1]

@@ -30,6 +30,17 @@ def gym_envs(env: EnvBase) -> list:
     return [gym_env(sub) for sub in base._envs] if isinstance(base, SerialEnv) else [base._env]
 
 
+def sub_envs(env: EnvBase) -> list[EnvBase]:
+    """The envs a (transformed) ``SerialEnv`` batches, started, in batch order; ``[base]`` for
+    an env that batches nothing."""
+    base = env.base_env if hasattr(env, "base_env") else env
+    if not isinstance(base, SerialEnv):
+        return [base]
+    if base.is_closed:
+        base.start()
+    return list(base._envs)
+
+
 def set_gym_envs(env: EnvBase, gym_envs_: list) -> None:
     """Swap the gymnasium envs under a TorchRL env (as :func:`gym_envs` lists them)."""
     base = env.base_env if hasattr(env, "base_env") else env

@@ -54,7 +54,8 @@ from safelane.replay import (
     update_priorities,
 )
 from safelane.resume import Counters, RunState, checkpoint_to_resume, seed_everything
-from safelane.rollout import greedy_episode
+from safelane.rollout import greedy_episode, greedy_episodes
+from safelane.torchrl_access import sub_envs
 from safelane.validation import ConfigError
 
 
@@ -134,7 +135,14 @@ def make_parts(cfg: DictConfig) -> Parts:
         shield_cfg=cfg.shield,
         num_envs=int(cfg.env.num_envs),
     )
-    eval_env = make_env(cfg.env, cfg.reward, cfg.metrics, shield_cfg=cfg.shield)
+    # the greedy evaluation's episodes run together, one sub-env each (rollout.greedy_episodes)
+    eval_env = make_env(
+        cfg.env,
+        cfg.reward,
+        cfg.metrics,
+        shield_cfg=cfg.shield,
+        num_envs=int(cfg.greedy_eval.episodes),
+    )
     shape, mask = observation_shape(env), action_mask_key(env)
     actor = make_actor(cfg.agent, shape, env.action_spec, action_mask_key=mask)
     policy, egreedy = make_exploration(cfg.agent, actor, env.action_spec, action_mask_key=mask)
@@ -274,10 +282,12 @@ def evaluate_greedy(
 ) -> dict[str, float]:
     """Mean episode metrics of the greedy policy, one full episode per seed."""
     values: dict[str, list[float]] = {m.name: [] for m in table}
-    for seed in seeds:
-        for name, value in episode.compute(
-            table, greedy_episode(env, actor, seed), seconds_per_step
-        ).items():
+    if len(sub_envs(env)) == 1:
+        lasts = [greedy_episode(env, actor, seed) for seed in seeds]
+    else:  # one sub-env per seed
+        lasts = greedy_episodes(env, actor, seeds)
+    for last in lasts:
+        for name, value in episode.compute(table, last, seconds_per_step).items():
             values[name].append(float(value))
     return {name: float(np.mean(v)) for name, v in values.items()}
 

@@ -317,6 +317,26 @@ def test_same_checkpoint_twice_gives_identical_numbers(sweep, sweep_evaluation, 
     pd.testing.assert_frame_equal(first[metric_columns], in_sweep[metric_columns])
 
 
+def test_batched_episodes_give_the_same_rows(sweep, tmp_path):
+    """A cell's episodes run together as a batched env (``batch_envs``) give the rows of one
+    episode at a time: the trained agent, every rule baseline, shielded ones included."""
+    runs = []
+    for batch in (1, 2):
+        out = run_script(
+            "evaluate.py",
+            f"checkpoint={checkpoint_of(sweep)}",
+            "eval=smoke",
+            "shield@rule_shield=ttc",
+            f"batch_envs={batch}",
+            f"hydra.run.dir={tmp_path / str(batch)}",
+        )
+        assert out.returncode == 0, out.stderr
+        runs.append(pd.read_csv(tmp_path / str(batch) / "episodes.csv"))
+    one_at_a_time, batched = runs
+    assert len(one_at_a_time) == 6 * 6  # the agent, 3 rule baselines, 2 shielded ones
+    pd.testing.assert_frame_equal(one_at_a_time, batched)
+
+
 def test_metrics_use_the_evaluations_feature_horizons_for_every_agent(
     sweep, compose_config, tmp_path
 ):
@@ -505,6 +525,7 @@ def test_bad_input_exits_2_with_one_line(sweep, tmp_path, case):
         ("eval.report.infeasible_above=1.5", "eval.report.infeasible_above"),
         ("video=3", "more than the headline's eval.episodes_per_scenario=2"),
         ("video=-1", "video=-1"),
+        ("batch_envs=0", "batch_envs=0"),
     ],
 )
 def test_bad_evaluation_settings_are_one_line_errors(compose_config, override, message):

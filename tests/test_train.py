@@ -175,3 +175,24 @@ def test_epsilon_decays_after_the_warm_up_and_beta_reaches_one_at_the_last_updat
     for frame, value in beta.items():
         assert value == pytest.approx(0.4 + 0.6 * updates[frame] / 16, abs=1e-5), frame
     assert beta[180] < 0.99 and beta[200] == pytest.approx(1.0, abs=1e-5)
+
+
+def test_greedy_evaluation_batched_gives_the_single_env_metrics(compose_config):
+    """The in-training greedy evaluation runs its episodes as one batched env
+    (``greedy_eval.episodes`` sub-envs): the metrics of the same episodes one at a time."""
+    from safelane import metrics as episode
+    from safelane.env import make_env, step_duration
+    from safelane.torchrl_access import sub_envs
+    from safelane.trainer import evaluate_greedy, make_parts
+
+    cfg = compose_config("experiment=smoke", "greedy_eval.episodes=3", "env.vehicles_count=20")
+    parts = make_parts(cfg)
+    assert len(sub_envs(parts.eval_env)) == 3
+    single = make_env(cfg.env, cfg.reward, cfg.metrics, shield_cfg=cfg.shield)
+    table, seconds = episode.episode_metrics(cfg.metrics), step_duration(cfg.env)
+    seeds = [100, 101, 102]
+    batched = evaluate_greedy(parts.eval_env, parts.actor, seeds, table, seconds)
+    one_at_a_time = evaluate_greedy(single, parts.actor, seeds, table, seconds)
+    assert batched == one_at_a_time
+    # and the seeds matter: other episodes, other metrics
+    assert batched != evaluate_greedy(single, parts.actor, [7, 8, 9], table, seconds)

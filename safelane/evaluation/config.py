@@ -191,6 +191,7 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         )
     if cfg.get("workers", 1) != "auto":
         _number("workers", cfg.get("workers", 1), lambda v: v >= 1, "auto or an integer >= 1", True)
+    _number("batch_envs", cfg.get("batch_envs", 1), lambda v: v >= 1, "an integer >= 1", True)
     grid = cfg["eval"]
     _positive_int("eval.episodes_per_cell", grid.get("episodes_per_cell"))
     densities = list(grid.get("densities") or [])

@@ -157,6 +157,19 @@ class ShieldedRulePolicy:
         return tensordict
 
 
+class RowPolicies:
+    """One policy per env of a batched env: ``policies[i]`` decides row ``i`` (the rule baselines
+    and the peers read their own simulator and decide for one env)."""
+
+    def __init__(self, policies):
+        self.policies = list(policies)
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        actions = [p(tensordict[i]).get("action") for i, p in enumerate(self.policies)]
+        tensordict.set("action", torch.stack(actions))
+        return tensordict
+
+
 RULE_POLICY_CLASSES = {
     "keep_lane": KeepLanePolicy,
     "mobil": MobilPolicy,

@@ -32,11 +32,12 @@ from safelane.evaluation.config import (
 )
 from safelane.evaluation.groups import agent_settings, distinct_names, settings_key
 from safelane.evaluation.peers import PeerPolicy, load_model, peer_group, read_peer
-from safelane.evaluation.policies import RULE_POLICY_CLASSES, ShieldedRulePolicy
+from safelane.evaluation.policies import RULE_POLICY_CLASSES, RowPolicies, ShieldedRulePolicy
 from safelane.evaluation.video import make_video_env, video_name
 from safelane.policy import build_actor
 from safelane.registry import SHIELDS
-from safelane.rollout import greedy_episode
+from safelane.rollout import greedy_episode, greedy_episodes
+from safelane.torchrl_access import sub_envs
 from safelane.validation import ConfigError, check_env_bounds
 
 #: Env keys that do not make two training envs different for a rule-based baseline: the
@@ -294,13 +295,14 @@ def check_cell_bounds(agent: Agent, grid: Mapping[str, Any]) -> None:
 
 
 def build_policy(agent: Agent, env):
-    """The agent's greedy policy on ``env``; checks the checkpoint fits the env."""
-    if agent.rule is not None:
-        rule = RULE_POLICY_CLASSES[agent.rule](env)
+    """The agent's greedy policy on ``env`` (batched: one rule or peer policy per sub-env);
+    checks the checkpoint fits the env."""
+    if agent.rule is not None or agent.peer is not None:
         mask_key = action_mask_key(env)
-        return rule if mask_key is None else ShieldedRulePolicy(rule, mask_key)
-    if agent.peer is not None:
-        return PeerPolicy(env, agent.peer, agent.config["observation"], name=agent.name)
+        subs = sub_envs(env)
+        if len(subs) == 1:
+            return _own_policy(agent, env, mask_key)
+        return RowPolicies(_own_policy(agent, sub, mask_key) for sub in subs)
     state = agent.state
     shape, num_actions = observation_shape(env), int(env.action_spec.shape[-1])
     if tuple(state.observation_shape) != shape:
@@ -316,21 +318,51 @@ def build_policy(agent: Agent, env):
     return build_actor(state, action_mask_key=action_mask_key(env))
 
 
-def run_episode(env, policy, seed: int, max_steps: int, table, seconds_per_step: float):
-    """One greedy episode seeded with ``seed``; its metrics (float64, as floats)."""
-    last = greedy_episode(env, policy, seed, max_steps)
+def _own_policy(agent: Agent, env, mask_key: str | None):
+    """A rule baseline's or a peer's policy, deciding for the one simulator under ``env``."""
+    if agent.rule is not None:
+        rule = RULE_POLICY_CLASSES[agent.rule](env)
+        return rule if mask_key is None else ShieldedRulePolicy(rule, mask_key)
+    return PeerPolicy(env, agent.peer, agent.config["observation"], name=agent.name)
+
+
+def episode_values(last, table, seconds_per_step: float) -> dict[str, float]:
+    """The metrics of an episode from its last step (float64, as floats)."""
     values = episode.compute(table, last, seconds_per_step, dtype=torch.float64)
     return {name: float(value) for name, value in values.items()}
 
 
-def make_cell_env(agent: Agent, env_cfg: dict, metrics_cfg, video: tuple[Path, int, str] | None):
-    """The agent's env for one cell; ``video=(folder, episodes, prefix)`` records the first
-    ``episodes`` episodes (:mod:`~.video`)."""
+def run_episode(env, policy, seed: int, max_steps: int, table, seconds_per_step: float):
+    """One greedy episode seeded with ``seed``; its metrics."""
+    return episode_values(greedy_episode(env, policy, seed, max_steps), table, seconds_per_step)
+
+
+def run_episodes(env, policy, seeds, max_steps: int, table, seconds_per_step: float):
+    """One greedy episode per seed: :func:`run_episode` one after the other, or together on a
+    batched env with one sub-env per seed (the same metrics)."""
+    if len(sub_envs(env)) == 1:
+        return [run_episode(env, policy, s, max_steps, table, seconds_per_step) for s in seeds]
+    lasts = greedy_episodes(env, policy, seeds, max_steps)
+    return [episode_values(last, table, seconds_per_step) for last in lasts]
+
+
+def make_cell_env(
+    agent: Agent,
+    env_cfg: dict,
+    metrics_cfg,
+    video: tuple[Path, int, str] | None,
+    num_envs: int = 1,
+):
+    """The agent's env for one cell, batching ``num_envs`` simulations;
+    ``video=(folder, episodes, prefix)`` records the first ``episodes`` episodes
+    (:mod:`~.video`; one simulation)."""
     shield = agent.config.get("shield")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # gymnasium's env-checker chatter
         if video is None:
-            return make_env(env_cfg, agent.config["reward"], metrics_cfg, shield_cfg=shield)
+            return make_env(
+                env_cfg, agent.config["reward"], metrics_cfg, shield_cfg=shield, num_envs=num_envs
+            )
         folder, episodes, prefix = video
         return make_video_env(
             env_cfg, agent.config["reward"], metrics_cfg, folder, episodes, prefix, shield
@@ -419,14 +451,24 @@ def evaluate_agent(cfg: Mapping[str, Any], agent: Agent, video_dir: Path | None)
         recorded = videos if cell.scenario == grid.get("headline") else 0
         folder = None if not recorded else Path(video_dir) / agent.slug
         video = None if not recorded else (folder, recorded, cell.scenario)
-        env = make_cell_env(agent, env_cfg, metrics_cfg, video)
+        # the cell's episodes batch_envs at a time, as that many envs (one env with a video)
+        batch = 1 if video is not None else int(cfg.get("batch_envs") or 1)
+        chunks = (
+            [seeds] if batch == 1 else [seeds[i : i + batch] for i in range(0, len(seeds), batch)]
+        )
         cell_rows = []
-        try:
-            policy = build_policy(agent, env)
-            for seed in seeds:
-                metrics = run_episode(
-                    env, policy, seed, int(grid["max_steps"]), table, step_duration(env_cfg)
+        for chunk in chunks:
+            num_envs = 1 if batch == 1 else len(chunk)
+            env = make_cell_env(agent, env_cfg, metrics_cfg, video, num_envs=num_envs)
+            try:
+                policy = build_policy(agent, env)
+                episodes = run_episodes(
+                    env, policy, chunk, int(grid["max_steps"]), table, step_duration(env_cfg)
                 )
+            finally:
+                if not env.is_closed:  # a batched env that never started is closed already
+                    env.close()  # RecordVideo writes the last video on close
+            for seed, metrics in zip(chunk, episodes, strict=True):
                 if agent.rule is not None or agent.peer is not None:
                     metrics[episode.SHAPED_RETURN] = math.nan  # no SafeLane reward of its own
                 cell_rows.append(
@@ -443,8 +485,6 @@ def evaluate_agent(cfg: Mapping[str, Any], agent: Agent, video_dir: Path | None)
                         **metrics,
                     }
                 )
-        finally:
-            env.close()  # RecordVideo writes the last video on close
         for i, row in enumerate(cell_rows):
             row["video"] = ""
             if i < recorded:
