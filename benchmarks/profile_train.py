@@ -2,6 +2,7 @@
 
     python benchmarks/profile_train.py                              # highway-fast-v0 and highway-v0
     python benchmarks/profile_train.py --envs highway_fast --frames 3000 replay=uniform
+    python benchmarks/profile_train.py --only run --envs highway --frames 20000 env.num_envs=10
 
 Part 1 runs :func:`safelane.trainer.train` unchanged, at the default budget settings (one update per
 frame, a checkpoint and a greedy evaluation every 1,000 frames), with timers wrapped around the
@@ -44,6 +45,7 @@ from torchrl.envs.gym_like import GymLikeEnv  # noqa: E402
 from torchrl.objectives import DQNLoss  # noqa: E402
 from torchrl.objectives.utils import TargetNetUpdater  # noqa: E402
 
+import safelane.torchrl_access as torchrl_access  # noqa: E402
 import safelane.trainer as trainer  # noqa: E402
 from safelane import metrics as episode_metrics  # noqa: E402
 from safelane.checkpoint import CheckpointManager  # noqa: E402
@@ -94,6 +96,8 @@ class Timers:
 PATCHES = [
     (Collector, "rollout", "collector (its own Python work)"),
     (AbstractEnv, "step", "simulation: highway-env step"),
+    # env.num_envs > 1: the roads step together before each sub-env's step observes
+    (torchrl_access, "simulate_together", "simulation: highway-env step"),
     (AbstractEnv, "reset", "simulation: highway-env reset"),
     (GymLikeEnv, "_step", "TorchRL GymWrapper (gym -> TensorDict)"),
     (GymLikeEnv, "_reset", "TorchRL GymWrapper (gym -> TensorDict)"),
