@@ -223,3 +223,43 @@ def test_highway_serial_env_docstring():
     ):
         runner.run(test)
     assert runner.tries > 0 and runner.failures == 0
+
+
+def test_the_pair_sweep_keeps_exactly_the_pairs_of_the_full_pre_check():
+    """``traffic._close_pairs`` (vehicles against their next ones along x) keeps the pairs the
+    all-pairs pre-check of ``FastRoad`` keeps, road by road, in the stock order."""
+    from types import SimpleNamespace
+
+    from safelane.sim.road import close_pairs, separated_pairs
+
+    rng = np.random.default_rng(5)
+    counts = [30, 1, 45, 12]
+    road = np.repeat(np.arange(len(counts)), counts)
+    n = road.size
+    t = SimpleNamespace(
+        road=road,
+        x=np.round(rng.uniform(0, 120, n), 1),  # dense, with ties in x
+        y=rng.choice([0.0, 4.0, 8.0, 12.0], n) + rng.normal(0, 0.5, n),
+        speed=rng.uniform(-1, 35, n),
+        heading=rng.normal(0, 0.05, n),
+        diagonal=np.full(n, 5.385164807134504),
+        half_length=np.full(n, 2.5),
+        half_wid=np.full(n, 1.0),
+    )
+    got, unsafe = traffic._close_pairs(t, 1 / 15)
+    assert unsafe == []
+    want = {}
+    start = 0
+    for r, count in enumerate(counts):
+        sel = slice(start, start + count)
+        pos = np.stack([t.x[sel], t.y[sel]], axis=1)
+        ii, jj = close_pairs(t.x[sel], t.y[sel], t.diagonal[sel], t.speed[sel], 1 / 15)
+        sep = separated_pairs(
+            pos, t.heading[sel], t.speed[sel], t.half_length[sel], t.half_wid[sel], ii, jj, 1 / 15
+        )
+        pairs = [(start + i, start + j) for i, j in zip(ii[~sep], jj[~sep], strict=True)]
+        if pairs:
+            want[r] = pairs
+        start += count
+    assert got == want
+    assert sum(len(p) for p in want.values()) > 20

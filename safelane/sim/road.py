@@ -294,18 +294,33 @@ def separated_pairs(positions, heading, speed, half_len, half_wid, ii, jj, dt) -
     return sizes_ok & ((gap_lat > tol) | (gap_lon > tol))
 
 
-def close_pairs(x, y, diagonal, speed, dt):
-    """The pairs ``i < j`` (row-major, i.e. in the stock order) whose stock spherical pre-check
-    ``norm(p_j - p_i) > (diag_i + diag_j) / 2 + speed_i * dt`` might fail (a vectorised,
-    conservative test), as ``np.nonzero`` indices. The arrays are ``[..., vehicle]``: each
-    leading index (a road) pairs its own vehicles only; a NaN coordinate is never close."""
-    dx = x[..., :, None] - x[..., None, :]
-    dy = y[..., :, None] - y[..., None, :]
+def pairs_close(xi, yi, xj, yj, diagonal_i, diagonal_j, speed_i, dt):
+    """Whether the stock spherical pre-check of vehicle ``i`` against ``j``, ``norm(p_j - p_i) >
+    (diag_i + diag_j) / 2 + speed_i * dt``, might fail: a vectorised, conservative test,
+    element-wise (a NaN coordinate is never close)."""
+    dx = xi - xj
+    dy = yi - yj
     d2 = dx * dx + dy * dy
-    radius = (diagonal[..., :, None] + diagonal[..., None, :]) / 2 + (speed * dt)[..., :, None]
+    radius = (diagonal_i + diagonal_j) / 2 + speed_i * dt
     bound = np.maximum(radius, 0.0) * (1.0 + _REL_MARGIN) + _ABS_MARGIN
+    return d2 <= bound * bound
+
+
+def close_pairs(x, y, diagonal, speed, dt):
+    """The pairs ``i < j`` (row-major, i.e. in the stock order) that :func:`pairs_close` keeps, as
+    ``np.nonzero`` indices."""
     n = x.shape[-1]
-    return np.nonzero(np.triu(np.ones((n, n), dtype=bool), 1) & (d2 <= bound * bound))
+    close = pairs_close(
+        x[:, None],
+        y[:, None],
+        x[None, :],
+        y[None, :],
+        diagonal[:, None],
+        diagonal[None, :],
+        speed[:, None],
+        dt,
+    )
+    return np.nonzero(np.triu(np.ones((n, n), dtype=bool), 1) & close)
 
 
 class FastRoad(Road):

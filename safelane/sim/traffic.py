@@ -37,7 +37,7 @@ import numpy as np
 from highway_env.vehicle.objects import RoadObject
 
 from safelane.sim import substep
-from safelane.sim.road import FastRoad, FastRoadNetwork, close_pairs, separated_pairs
+from safelane.sim.road import FastRoad, FastRoadNetwork, pairs_close, separated_pairs
 from safelane.sim.substep import (
     _IDM_CONSTANTS,
     _STEP_CONSTANTS,
@@ -545,39 +545,49 @@ def _close_pairs(t: _Traffic, dt: float):
     collision test must look at, in its order, and the roads with non-finite values (there the
     stock code decides everything).
 
-    The pairs of every road at once: rows padded to ``[road, vehicle]`` with NaN positions
-    (a NaN distance is never close)."""
+    The pre-check (:func:`~safelane.sim.road.pairs_close`) runs on the pairs of vehicles of one
+    road that are near along x (sorted by road and x, each vehicle against the next ones while
+    any is within the largest pre-check radius, with a margin): the others cannot pass it."""
     n = t.x.size
-    if n < 2:
-        return {}, []
     finite = np.isfinite(t.x) & np.isfinite(t.y) & np.isfinite(t.speed) & np.isfinite(t.diagonal)
-    unsafe = sorted(set(t.road[~finite].tolist()))  # the stock code decides
-    roads, first, counts = np.unique(t.road, return_index=True, return_counts=True)
-    width = int(counts.max())
-    slot = np.arange(n) - np.repeat(first, counts)  # rows are road after road
-    grid = np.full((roads.size, width), -1, dtype=np.int64)
-    grid[np.repeat(np.arange(roads.size), counts), slot] = np.arange(n)
-
-    def padded(values, fill):
-        out = np.full(grid.shape, fill, dtype=np.float64)
-        out[grid >= 0] = values
-        return out
-
-    x = padded(np.where(finite, t.x, np.nan), np.nan)
-    y = padded(np.where(finite, t.y, np.nan), np.nan)
-    diagonal = padded(t.diagonal, 0.0)
-    speed = padded(t.speed, 0.0)
-    rr, ii, jj = close_pairs(x, y, diagonal, speed, dt)
-    if rr.size:
-        gi = grid[rr, ii]
-        gj = grid[rr, jj]
-        positions = np.stack([t.x, t.y], axis=1)
-        sep = separated_pairs(positions, t.heading, t.speed, t.half_length, t.half_wid, gi, gj, dt)
-        pairs: dict[int, list] = {}
-        for i, j in zip(gi[~sep].tolist(), gj[~sep].tolist(), strict=True):
-            pairs.setdefault(int(t.road[i]), []).append((i, j))
-        return pairs, unsafe
-    return {}, unsafe
+    unsafe = sorted(set(t.road[~finite].tolist()))
+    rows = np.flatnonzero(~np.isin(t.road, unsafe)) if unsafe else np.arange(n)
+    if rows.size < 2:
+        return {}, unsafe
+    reach = t.diagonal[rows].max() + max(float((t.speed[rows] * dt).max()), 0.0)
+    limit = 1.01 * reach + 1.0  # far above the pre-check's own margins
+    order = rows[np.lexsort((t.x[rows], t.road[rows]))]
+    xs = t.x[order]
+    rs = t.road[order]
+    firsts, seconds = [], []
+    for d in range(1, order.size):  # sorted: once no pair at offset d is near, none further is
+        near = (rs[d:] == rs[:-d]) & (xs[d:] - xs[:-d] <= limit)
+        if not near.any():
+            break
+        firsts.append(order[:-d][near])
+        seconds.append(order[d:][near])
+    if not firsts:
+        return {}, unsafe
+    a = np.concatenate(firsts)
+    b = np.concatenate(seconds)
+    gi = np.minimum(a, b)  # rows are in list order, road after road: i < j as in the stock loop
+    gj = np.maximum(a, b)
+    close = pairs_close(
+        t.x[gi], t.y[gi], t.x[gj], t.y[gj], t.diagonal[gi], t.diagonal[gj], t.speed[gi], dt
+    )
+    gi = gi[close]
+    gj = gj[close]
+    if not gi.size:
+        return {}, unsafe
+    stock_order = np.lexsort((gj, gi))
+    gi = gi[stock_order]
+    gj = gj[stock_order]
+    positions = np.stack([t.x, t.y], axis=1)
+    sep = separated_pairs(positions, t.heading, t.speed, t.half_length, t.half_wid, gi, gj, dt)
+    pairs: dict[int, list] = {}
+    for i, j in zip(gi[~sep].tolist(), gj[~sep].tolist(), strict=True):
+        pairs.setdefault(int(t.road[i]), []).append((i, j))
+    return pairs, unsafe
 
 
 def _collide(t: _Traffic, r: int, pairs, dt: float) -> int:
