@@ -117,7 +117,14 @@ class _FastSimMixin:
 
     def _start_simulation(self, action) -> None:
         if action is not None and not self.config["manual_control"]:
-            self.action_type.act(action)  # the stock loop's frame 0 (steps % frames == 0)
+            # the stock loop's frame 0 (steps % frames == 0); the ego only decides here, so its
+            # neighbour queries may use the road's lane index
+            road = self.road
+            if isinstance(road, FastRoad) and road.index_safe():
+                with road.neighbour_index():
+                    self.action_type.act(action)
+            else:
+                self.action_type.act(action)
 
     def _finish_simulation(self, done: int, frames: int) -> None:
         dt = 1 / self.config["simulation_frequency"]

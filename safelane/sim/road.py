@@ -34,6 +34,7 @@ stock code would have returned without side effects.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from bisect import bisect_left, bisect_right
 
@@ -346,15 +347,26 @@ class FastRoad(Road):
     def act(self) -> None:
         """Stock ``Road.act`` with a neighbour index valid for the duration of the loop."""
         vehicles = self.vehicles
-        if not all(type(v) in _INDEX_SAFE_TYPES for v in vehicles):
+        if not self.index_safe():
             return super().act()
-        self._sl_active = True
-        try:
+        with self.neighbour_index():
             from safelane.sim import substep
 
             if not (substep.VECTOR_EXACT and substep.act(self)):
                 for vehicle in vehicles:
                     vehicle.act()
+
+    def index_safe(self) -> bool:
+        """Whether no vehicle's ``act()`` moves an object or edits the vehicle list."""
+        return all(type(v) in _INDEX_SAFE_TYPES for v in self.vehicles)
+
+    @contextlib.contextmanager
+    def neighbour_index(self):
+        """``neighbour_vehicles`` answered from a lane index inside the block, in which no object
+        may move (the vehicles only decide: :meth:`index_safe`)."""
+        self._sl_active = True
+        try:
+            yield
         finally:
             self._sl_active = False
             self._sl_items = None
