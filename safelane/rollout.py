@@ -26,15 +26,17 @@ def greedy_episode(env: EnvBase, policy, seed: int, max_steps: int = MAX_STEPS) 
 
 def greedy_episodes(
     env: EnvBase, policy, seeds: list[int], max_steps: int = MAX_STEPS
-) -> TensorDictBase:
-    """:func:`greedy_episode` of every seed at once, on a batched env with one sub-env per seed
-    (``make_env(..., num_envs=len(seeds))``, whose roads step as one array program); returns the
-    last step of each episode, ``[len(seeds)]``, the same as :func:`greedy_episode` gives.
-
-    Each sub-env is seeded as :func:`greedy_episode` seeds its env; an env whose episode ended is
-    not stepped again (TorchRL's partial steps), so each episode is the same as alone.
+) -> list[TensorDictBase]:
+    """:func:`greedy_episode` of every seed: the last step of each episode, the same as
+    :func:`greedy_episode` gives. On a batched env with one sub-env per seed
+    (``make_env(..., num_envs=len(seeds))``, whose roads step as one array program) they run
+    together: each sub-env is seeded as :func:`greedy_episode` seeds its env, and an env whose
+    episode ended is not stepped again (TorchRL's partial steps); an unbatched env runs them one
+    after the other.
     """
     subs = sub_envs(env)
+    if len(subs) == 1:
+        return [greedy_episode(env, policy, seed, max_steps) for seed in seeds]
     if len(subs) != len(seeds):
         raise ValueError(f"{len(seeds)} seeds for {len(subs)} envs")
     for sub, seed in zip(subs, seeds, strict=True):
@@ -43,4 +45,4 @@ def greedy_episodes(
         rollout = env.rollout(
             int(max_steps), policy, break_when_any_done=False, break_when_all_done=True
         )
-    return rollout["next"][:, -1]
+    return list(rollout["next"][:, -1].unbind(0))

@@ -54,8 +54,7 @@ from safelane.replay import (
     update_priorities,
 )
 from safelane.resume import Counters, RunState, checkpoint_to_resume, seed_everything
-from safelane.rollout import greedy_episode, greedy_episodes
-from safelane.torchrl_access import sub_envs
+from safelane.rollout import greedy_episodes
 from safelane.validation import ConfigError
 
 
@@ -282,11 +281,7 @@ def evaluate_greedy(
 ) -> dict[str, float]:
     """Mean episode metrics of the greedy policy, one full episode per seed."""
     values: dict[str, list[float]] = {m.name: [] for m in table}
-    if len(sub_envs(env)) == 1:
-        lasts = [greedy_episode(env, actor, seed) for seed in seeds]
-    else:  # one sub-env per seed
-        lasts = greedy_episodes(env, actor, seeds)
-    for last in lasts:
+    for last in greedy_episodes(env, actor, seeds):  # together on a batched eval env
         for name, value in episode.compute(table, last, seconds_per_step).items():
             values[name].append(float(value))
     return {name: float(np.mean(v)) for name, v in values.items()}

@@ -340,8 +340,6 @@ def run_episode(env, policy, seed: int, max_steps: int, table, seconds_per_step:
 def run_episodes(env, policy, seeds, max_steps: int, table, seconds_per_step: float):
     """One greedy episode per seed: :func:`run_episode` one after the other, or together on a
     batched env with one sub-env per seed (the same metrics)."""
-    if len(sub_envs(env)) == 1:
-        return [run_episode(env, policy, s, max_steps, table, seconds_per_step) for s in seeds]
     lasts = greedy_episodes(env, policy, seeds, max_steps)
     return [episode_values(last, table, seconds_per_step) for last in lasts]
 

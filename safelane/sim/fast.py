@@ -144,7 +144,7 @@ def simulate_together(envs, actions) -> None:
     same action then only observes (rewards, flags, infos). Each env's results are those of its
     own ``step``: the roads do not interact. Envs that are not fast envs, or whose step the
     arrays cannot run, simulate in their own ``step`` as usual."""
-    groups: dict[float, list] = {}
+    groups: dict[tuple[int, float], list] = {}  # (frames, dt) -> [(env, action)]
     for env, action in zip(envs, actions, strict=True):
         u = env.unwrapped
         if not isinstance(u, _FastSimMixin) or "_sl_simulated" in u.__dict__:
