@@ -28,21 +28,24 @@ def greedy_episodes(
     env: EnvBase, policy, seeds: list[int], max_steps: int = MAX_STEPS
 ) -> list[TensorDictBase]:
     """:func:`greedy_episode` of every seed: the last step of each episode, the same as
-    :func:`greedy_episode` gives. On a batched env with one sub-env per seed
-    (``make_env(..., num_envs=len(seeds))``, whose roads step as one array program) they run
-    together: each sub-env is seeded as :func:`greedy_episode` seeds its env, and an env whose
-    episode ended is not stepped again (TorchRL's partial steps); an unbatched env runs them one
-    after the other.
+    :func:`greedy_episode` gives. On a batched env (``make_env(..., num_envs=N)``, whose roads
+    step as one array program) they run N at a time, for a multiple of N seeds: each sub-env is
+    seeded as :func:`greedy_episode` seeds its env, and an env whose episode ended is not stepped
+    again (TorchRL's partial steps). An unbatched env runs them one after the other.
     """
     subs = sub_envs(env)
-    if len(subs) == 1:
+    n = len(subs)
+    if n == 1:
         return [greedy_episode(env, policy, seed, max_steps) for seed in seeds]
-    if len(subs) != len(seeds):
-        raise ValueError(f"{len(seeds)} seeds for {len(subs)} envs")
-    for sub, seed in zip(subs, seeds, strict=True):
-        sub.set_seed(int(seed))
-    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
-        rollout = env.rollout(
-            int(max_steps), policy, break_when_any_done=False, break_when_all_done=True
-        )
-    return list(rollout["next"][:, -1].unbind(0))
+    if len(seeds) % n:
+        raise ValueError(f"{len(seeds)} seeds for a batch of {n} envs: not a multiple")
+    lasts = []
+    for start in range(0, len(seeds), n):
+        for sub, seed in zip(subs, seeds[start : start + n], strict=True):
+            sub.set_seed(int(seed))
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            rollout = env.rollout(
+                int(max_steps), policy, break_when_any_done=False, break_when_all_done=True
+            )
+        lasts.extend(rollout["next"][:, -1].unbind(0))
+    return lasts

@@ -125,6 +125,16 @@ class Parts:
     update_step: Callable[[TensorDictBase], tuple[torch.Tensor, torch.Tensor]]  # loss, grad norm
 
 
+#: The most sub-envs the greedy evaluation's env batches (its memory grows with them).
+GREEDY_EVAL_MAX_ENVS = 32
+
+
+def greedy_eval_batch(episodes: int) -> int:
+    """How many greedy-evaluation episodes run together: the largest divisor of ``episodes`` up
+    to :data:`GREEDY_EVAL_MAX_ENVS` (every batch is full)."""
+    return max(d for d in range(1, min(episodes, GREEDY_EVAL_MAX_ENVS) + 1) if episodes % d == 0)
+
+
 def make_parts(cfg: DictConfig) -> Parts:
     env = make_env(
         cfg.env,
@@ -134,13 +144,14 @@ def make_parts(cfg: DictConfig) -> Parts:
         shield_cfg=cfg.shield,
         num_envs=int(cfg.env.num_envs),
     )
-    # the greedy evaluation's episodes run together, one sub-env each (rollout.greedy_episodes)
+    # the greedy evaluation's episodes run together, a batch of sub-envs at a time
+    # (rollout.greedy_episodes)
     eval_env = make_env(
         cfg.env,
         cfg.reward,
         cfg.metrics,
         shield_cfg=cfg.shield,
-        num_envs=int(cfg.greedy_eval.episodes),
+        num_envs=greedy_eval_batch(int(cfg.greedy_eval.episodes)),
     )
     shape, mask = observation_shape(env), action_mask_key(env)
     actor = make_actor(cfg.agent, shape, env.action_spec, action_mask_key=mask)

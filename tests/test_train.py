@@ -183,7 +183,7 @@ def test_greedy_evaluation_batched_gives_the_single_env_metrics(compose_config):
     from safelane import metrics as episode
     from safelane.env import make_env, step_duration
     from safelane.torchrl_access import sub_envs
-    from safelane.trainer import evaluate_greedy, make_parts
+    from safelane.trainer import evaluate_greedy, greedy_eval_batch, make_parts
 
     cfg = compose_config("experiment=smoke", "greedy_eval.episodes=3", "env.vehicles_count=20")
     parts = make_parts(cfg)
@@ -196,3 +196,9 @@ def test_greedy_evaluation_batched_gives_the_single_env_metrics(compose_config):
     assert batched == one_at_a_time
     # and the seeds matter: other episodes, other metrics
     assert batched != evaluate_greedy(single, parts.actor, [7, 8, 9], table, seconds)
+    # more episodes than the batch: batch after batch, the same episodes
+    six = [100, 101, 102, 7, 8, 9]
+    assert evaluate_greedy(parts.eval_env, parts.actor, six, table, seconds) == evaluate_greedy(
+        single, parts.actor, six, table, seconds
+    )
+    assert [greedy_eval_batch(n) for n in (1, 5, 37, 64, 100)] == [1, 5, 1, 32, 25]
