@@ -13,7 +13,9 @@ Part 2 times one Double-DQN update in isolation on a filled buffer: SafeLane's
 (:func:`safelane.trainer.learn`: TorchRL's prioritized or uniform buffer, ``DQNLoss``, ``SoftUpdate``,
 priority writes) beside CleanRL's plain-PyTorch loop (``cleanrl/dqn.py``: index a tensor buffer,
 ``torch.no_grad`` target, MSE, Adam, an in-place soft update) on the same network and batch,
-interleaved so that load from other processes hits both alike.
+interleaved so that load from other processes hits both alike. The ratios are to that loop with
+SafeLane's gradient clipping added (the plain-PyTorch update of the same maths), and to CleanRL's
+loop as it is; a row with Adam's fused kernel shows the plain loop with SafeLane's optimizer.
 """
 
 from __future__ import annotations
@@ -56,6 +58,8 @@ from safelane.resume import RunState  # noqa: E402
 from safelane.validation import ConfigError, validate_train_config  # noqa: E402
 
 MISSING = object()
+#: the reference of the update target: CleanRL's loop with SafeLane's gradient clipping
+PLAIN = "plain update (CleanRL loop + gradient clipping)"
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 
 
@@ -210,11 +214,15 @@ def safelane_update(cfg, steps: int):
     return lambda: trainer.learn(parts, steps, 0), parts
 
 
-def cleanrl_update(parts, cfg, steps: int):
-    """CleanRL's dqn.py update on the same Q-network (deep-copied), batch, lr, gamma and tau."""
+def cleanrl_update(parts, cfg, steps: int, clip: bool = False, fused: bool = False):
+    """CleanRL's dqn.py update on the same Q-network (deep-copied), batch, lr, gamma and tau;
+    ``clip``: with SafeLane's gradient clipping (``agent.max_grad_norm``) after the backward pass,
+    the plain-PyTorch update of the same maths; ``fused``: with Adam's fused kernel, as SafeLane's
+    optimizer."""
     q_network = copy.deepcopy(parts.actor.module[0].module)  # the bare nn.Module
     target_network = copy.deepcopy(q_network)
-    optimizer = torch.optim.Adam(q_network.parameters(), lr=float(cfg.agent.lr))
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=float(cfg.agent.lr), fused=fused)
+    max_grad_norm = float(cfg.agent.max_grad_norm)
     gamma, tau, batch = (
         float(cfg.agent.gamma),
         float(cfg.agent.target_updater.tau),
@@ -236,6 +244,8 @@ def cleanrl_update(parts, cfg, steps: int):
             loss = torch.nn.functional.mse_loss(q, td_target)
             optimizer.zero_grad()
             loss.backward()
+            if clip:
+                torch.nn.utils.clip_grad_norm_(q_network.parameters(), max_grad_norm)
             optimizer.step()
             for target_param, param in zip(
                 target_network.parameters(), q_network.parameters(), strict=True
@@ -267,6 +277,8 @@ def print_update_costs(cfg, stored_all_cfg, steps: int, runs: int, compile_updat
         )
         measures["SafeLane learn(), agent.compile=true"] = compiled_run
     measures["CleanRL loop"] = cleanrl_update(parts, cfg, steps)
+    measures[PLAIN] = cleanrl_update(parts, cfg, steps, clip=True)
+    measures[f"{PLAIN}, fused Adam"] = cleanrl_update(parts, cfg, steps, clip=True, fused=True)
     times = {name: [] for name in measures}
     for _ in range(runs):
         for name, run in measures.items():
@@ -278,13 +290,15 @@ def print_update_costs(cfg, stored_all_cfg, steps: int, runs: int, compile_updat
         f"{cfg.agent.network.kind}, {torch.get_num_threads()} thread(s); "
         f"median of {runs} x {steps} updates"
     )
-    print("| loop | µs per update | runs | ratio to CleanRL |")
-    print("|---|---:|---|---:|")
-    clean = statistics.median(times["CleanRL loop"])
+    print("| loop | µs per update | runs | ratio to the plain update | ratio to CleanRL |")
+    print("|---|---:|---|---:|---:|")
+    plain, clean = statistics.median(times[PLAIN]), statistics.median(times["CleanRL loop"])
     for name, values in times.items():
         median = statistics.median(values)
         runs_text = ", ".join(f"{v:.0f}" for v in values)
-        print(f"| {name} | {median:.0f} | {runs_text} | {median / clean:.2f} |")
+        print(
+            f"| {name} | {median:.0f} | {runs_text} | {median / plain:.2f} | {median / clean:.2f} |"
+        )
     print_update_parts(parts, float(cfg.agent.max_grad_norm), steps)
 
 
