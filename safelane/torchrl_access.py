@@ -7,33 +7,38 @@ place to mend (the resume-after-SIGKILL test fails loudly first).
 from __future__ import annotations
 
 from tensordict import TensorDictBase
-from torchrl.envs import ActionMask, EnvBase, SerialEnv
+from torchrl.envs import ActionMask, EnvBase, SerialEnv, TransformedEnv
 
 from safelane.sim import simulate_together
 
 
+def _base(env: EnvBase) -> EnvBase:
+    """The env under a ``TransformedEnv``, else ``env`` (by type: ``hasattr`` on a TorchRL env
+    that lacks the attribute lists its whole ``dir()``, ~0.3 ms, once per sub-env step)."""
+    return env.base_env if isinstance(env, TransformedEnv) else env
+
+
 def gym_env(env: EnvBase):
     """The gymnasium env under a (transformed) TorchRL ``GymEnv``/``GymWrapper``."""
-    base = env.base_env if hasattr(env, "base_env") else env
-    return base._env
+    return _base(env)._env
 
 
 def set_gym_env(env: EnvBase, gym_env) -> None:
     """Swap the gymnasium env under a TorchRL env (a simulator restored mid-episode)."""
-    base = env.base_env if hasattr(env, "base_env") else env
+    base = _base(env)
     base._env = gym_env
 
 
 def gym_envs(env: EnvBase) -> list:
     """The gymnasium envs under a (transformed) TorchRL env: one, or each of a ``SerialEnv``'s."""
-    base = env.base_env if hasattr(env, "base_env") else env
+    base = _base(env)
     return [gym_env(sub) for sub in base._envs] if isinstance(base, SerialEnv) else [base._env]
 
 
 def sub_envs(env: EnvBase) -> list[EnvBase]:
     """The envs a (transformed) ``SerialEnv`` batches, started, in batch order; ``[base]`` for
     an env that batches nothing."""
-    base = env.base_env if hasattr(env, "base_env") else env
+    base = _base(env)
     if not isinstance(base, SerialEnv):
         return [base]
     if base.is_closed:
@@ -43,7 +48,7 @@ def sub_envs(env: EnvBase) -> list[EnvBase]:
 
 def set_gym_envs(env: EnvBase, gym_envs_: list) -> None:
     """Swap the gymnasium envs under a TorchRL env (as :func:`gym_envs` lists them)."""
-    base = env.base_env if hasattr(env, "base_env") else env
+    base = _base(env)
     subs = base._envs if isinstance(base, SerialEnv) else [base]
     if len(subs) != len(gym_envs_):
         raise ValueError(f"{len(gym_envs_)} simulators for {len(subs)} envs")
