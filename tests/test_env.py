@@ -184,21 +184,67 @@ def test_observation_scales_are_saved_with_the_config_and_checked(compose_config
         make_transforms(old, cfg.reward, cfg.metrics)
 
 
-@pytest.mark.parametrize("fast_sim", [True, False])
-def test_the_ego_is_drawn_in_the_ego_colour_under_idm_longitudinal(compose_config, fast_sim):
-    """highway-env draws an ``IDMVehicle`` in the traffic's blue; the IDM ego keeps the ego's green,
-    so it can be told apart in ``evaluate.py video=N``."""
-    from highway_env.vehicle.graphics import VehicleGraphics
-
+def _smoke_highway(compose_config, fast_sim, longitudinal, render_mode=None):
     from safelane.env import make_gym_env
 
-    cfg = compose_config("experiment=smoke", f"env.fast_sim={fast_sim}")
-    assert cfg.env.longitudinal == "auto" and cfg.env.actions == "lateral"  # IDM braking
-    highway = make_gym_env(cfg.env)
+    cfg = compose_config(
+        "experiment=smoke", f"env.fast_sim={fast_sim}", f"env.longitudinal={longitudinal}"
+    )
+    assert cfg.env.actions == "lateral"
+    return make_gym_env(cfg.env, render_mode=render_mode)
+
+
+@pytest.mark.parametrize("fast_sim", [True, False])
+@pytest.mark.parametrize("longitudinal", ["idm", "fixed"])
+def test_the_ego_is_drawn_in_the_ego_colour_in_every_longitudinal_mode(
+    compose_config, fast_sim, longitudinal
+):
+    """highway-env draws an ``IDMVehicle`` in the traffic's blue; the IDM ego keeps the ego's green,
+    so it can be told apart in ``evaluate.py video=N`` (#21). Crashed, it turns red, as highway-env
+    draws its own (MDP) ego and the traffic."""
+    from highway_env.vehicle.graphics import VehicleGraphics
+
+    highway = _smoke_highway(compose_config, fast_sim, longitudinal)
     highway.reset(seed=0)
     base = highway.unwrapped
-    assert type(base.vehicle).__name__.endswith("LaneDecisionIDMVehicle")
-    assert VehicleGraphics.get_color(base.vehicle) == VehicleGraphics.EGO_COLOR
-    others = [v for v in base.road.vehicles if v is not base.vehicle]
+    ego = base.vehicle
+    expected = "LaneDecisionIDMVehicle" if longitudinal == "idm" else "MDPVehicle"
+    assert type(ego).__name__.endswith(expected)
+    assert VehicleGraphics.get_color(ego) == VehicleGraphics.EGO_COLOR
+    others = [v for v in base.road.vehicles if v is not ego]
     assert others and all(VehicleGraphics.get_color(v) == VehicleGraphics.BLUE for v in others)
+    ego.crashed = others[0].crashed = True
+    assert VehicleGraphics.get_color(ego) == VehicleGraphics.RED
+    assert VehicleGraphics.get_color(others[0]) == VehicleGraphics.RED
+    ego.crashed = False
+    assert VehicleGraphics.get_color(ego) == VehicleGraphics.EGO_COLOR
+    highway.close()
+
+
+@pytest.mark.parametrize("fast_sim", [True, False])
+def test_a_rendered_frame_shows_the_idm_ego_in_the_ego_colour(compose_config, fast_sim):
+    """The ``rgb_array`` frame a video records (highway-env's offscreen viewer, as
+    :mod:`safelane.evaluation.video` sets it up) has the ego's green body, and a crashed ego's red
+    one instead."""
+    from highway_env.vehicle.graphics import VehicleGraphics
+
+    from safelane.evaluation.video import headless_viewer
+
+    highway = _smoke_highway(compose_config, fast_sim, "idm", render_mode="rgb_array")
+    headless_viewer(highway)
+    highway.reset(seed=0)
+    ego = highway.unwrapped.vehicle
+
+    def pixels(frame, color):
+        return int((frame == np.array(color, dtype=frame.dtype)).all(axis=-1).sum())
+
+    frame = highway.render()
+    assert frame.ndim == 3 and frame.shape[-1] == 3
+    assert pixels(frame, VehicleGraphics.EGO_COLOR) > 20
+    assert pixels(frame, VehicleGraphics.BLUE) > 20  # the traffic, drawn the same way
+    assert pixels(frame, VehicleGraphics.RED) == 0
+    ego.crashed = True
+    crashed = highway.render()
+    assert pixels(crashed, VehicleGraphics.EGO_COLOR) == 0
+    assert pixels(crashed, VehicleGraphics.RED) > 20
     highway.close()

@@ -33,8 +33,23 @@ class _LaneDecisionMixin:
     ``ControlledVehicle.act`` does; the IDM vehicle's own ``act`` then steers and accelerates
     (MOBIL is off: ``enable_lane_change = False``)."""
 
-    # highway-env draws every IDMVehicle in the traffic's blue: the ego keeps the ego's colour
-    color = VehicleGraphics.EGO_COLOR
+    @property
+    def color(self) -> tuple[int, ...] | None:
+        """Drawn as highway-env draws its own (MDP) ego: green, red once crashed.
+
+        ``VehicleGraphics.get_color`` uses a vehicle's ``color`` when it is set, before the crashed
+        red and the class colours (every ``IDMVehicle`` in the traffic's blue); ``None`` leaves the
+        crashed red to it. A colour set on the vehicle (``create_from`` copies one) is kept. Drawing
+        only: nothing in the simulation reads it.
+        """
+        explicit = self.__dict__.get("_color")
+        if explicit is not None:
+            return explicit
+        return None if self.crashed else VehicleGraphics.EGO_COLOR
+
+    @color.setter
+    def color(self, value: tuple[int, ...] | None) -> None:
+        self._color = value
 
     def act(self, action: dict | str = None):
         if isinstance(action, str) and not self.crashed:
