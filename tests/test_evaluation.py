@@ -238,7 +238,7 @@ def test_sweep_evaluation_writes_reports_and_plots(sweep_evaluation):
     )
     assert set(episodes["collision"]) <= {0.0, 1.0}
     report = (out_dir / "report.md").read_text()
-    assert f"| {ADAPTIVE} | 2 | 4 | 2 training seeds |" in report
+    assert f"| {ADAPTIVE} | 2 | 4 | seeds (t, n=2) |" in report
     assert "rule_keep_lane" in report and "not comparable" in report
     assert "Collision rate per density" in report and "Table 1 analogue" in report
     assert "| agent |" in out.stdout  # the tables are printed
@@ -277,9 +277,10 @@ def test_headline_is_stock_highway_v0_printed_first_with_seed_level_rates(sweep_
     table = printed[printed.index("Headline") : printed.index("Whole grid")]
     header = next(line for line in table.splitlines() if line.startswith("| agent |"))
     for column in (
+        "interval unit",
         "collision rate",
         "per-seed collision rates",
-        "seed-level 95% (bootstrap over seeds)",
+        "seed-level 95% (t-interval over seed means)",
         "pooled 95% (Wilson)",
         "mean speed [m/s]",
         "native return",
@@ -288,8 +289,9 @@ def test_headline_is_stock_highway_v0_printed_first_with_seed_level_rates(sweep_
     row = next(line for line in table.splitlines() if line.startswith(f"| {ADAPTIVE} |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     rates = headline[headline["group"] == ADAPTIVE].groupby("training_seed")["collision"].mean()
-    assert cells[4] == ", ".join(f"{r:.2f}" for r in rates)  # per-seed rates, seed 0 then 1
-    assert cells[5].startswith("**[")  # the seed-level interval is the one to quote
+    assert cells[3] == "seeds (t, n=2)"  # the interval unit
+    assert cells[5] == ", ".join(f"{r:.2f}" for r in rates)  # per-seed rates, seed 0 then 1
+    assert cells[6].startswith("**[")  # the seed-level interval is the one to quote
     assert any(line.startswith("| rule_idm_mobil |") for line in table.splitlines())
     assert "quote the **bold** interval" in table
 

@@ -15,7 +15,7 @@ from omegaconf import OmegaConf
 from torchrl.envs.utils import step_mdp
 
 from safelane.env import make_env
-from safelane.evaluation.metrics import bootstrap_interval, wilson_interval
+from safelane.evaluation.metrics import t_interval, wilson_interval
 from safelane.evaluation.policies import KeepLanePolicy
 from safelane.evaluation.runner import run_episode
 from safelane.metrics import episode_metrics
@@ -76,7 +76,7 @@ def episodes_frame(rates_per_seed, episodes=20, group="agent"):
     return frame
 
 
-def test_seed_level_interval_resamples_training_seeds():
+def test_seed_level_interval_is_a_t_interval_over_training_seeds():
     from safelane.evaluation.report import (
         collision_cells,
         seed_collision_rates,
@@ -87,8 +87,12 @@ def test_seed_level_interval_resamples_training_seeds():
     rows = episodes_frame([0.0, 1.0])
     assert seed_collision_rates(rows).tolist() == [0.0, 1.0]
     low, high = seed_level_interval(rows, REPORT)
-    assert (low, high) == bootstrap_interval([0.0, 1.0], 0.95, 2000, 0)
-    assert low == 0.0 and high == 1.0
+    t_low, t_high = t_interval([0.0, 1.0], 0.95)  # 0.5 +- 12.7 * 0.5: far beyond [0, 1]
+    assert t_low < 0.0 and t_high > 1.0
+    assert low == 0.0 and high == 1.0  # clipped to the rates a rate can have
+    rows = episodes_frame([0.3, 0.4, 0.5])
+    assert seed_level_interval(rows, REPORT) == pytest.approx(t_interval([0.3, 0.4, 0.5]))
+    rows = episodes_frame([0.0, 1.0])
     w_low, w_high = wilson_interval(20, 40)
     assert low < w_low and high > w_high  # the pooled interval is far too narrow here
     rate, per_seed, seed_level, wilson = collision_cells(rows, REPORT)

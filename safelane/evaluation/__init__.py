@@ -5,7 +5,8 @@
 - :mod:`safelane.evaluation.groups`: which runs are one agent (config minus seed), group names;
 - :mod:`safelane.evaluation.runner`: loads checkpoints, drives every agent over the named
   scenarios and the grid;
-- :mod:`safelane.evaluation.metrics`: Wilson and bootstrap intervals;
+- :mod:`safelane.evaluation.metrics`: t-intervals over seeds (Welch's for a difference), Wilson
+  and bootstrap intervals over episodes, the exact permutation test;
 - :mod:`safelane.evaluation.report`: ``episodes.csv``, ``report.md`` and the PNG plots;
 - :mod:`safelane.evaluation.policies`: rule-based baselines (keep lane, MOBIL lane changes, and
   the reference driver: highway-env's IDM + MOBIL);

@@ -1,13 +1,17 @@
 """Evaluation reports: ``episodes.csv``, ``report.md``, PNG plots and the videos' list.
 
 Statistics: a group's collision rate is given with its per-seed rates and two 95% intervals: the
-seed-level (cluster) bootstrap, which resamples training seeds (each seed's collision rate), and
-the pooled Wilson interval, which treats every episode as independent. The seed-level one is the
-one to quote when a group has >= 2 training seeds (episodes of one seed share its weights and are
-not independent); with one seed, and for the rule-based baselines, only the Wilson interval
-exists. Every other metric is a mean with a percentile-bootstrap 95% interval whose unit is the
-training seed (each seed's episodes averaged first); a group with a single training seed, and the
-rule-based baselines, resample episodes instead; the tables say which.
+seed-level one, a Student t-interval over the training seeds' collision rates (mean +- t_{n-1} *
+s / sqrt(n)), and the pooled Wilson interval, which treats every episode as independent. The
+seed-level one is the one to quote when a group has >= 2 training seeds (episodes of one seed
+share its weights and are not independent); with one seed, and for the rule-based baselines, only
+the Wilson interval exists. Every other metric is a mean with a 95% interval whose unit is the
+training seed (each seed's episodes averaged first; a t-interval over the seed means); a group with
+a single training seed, and the rule-based baselines, have no seed-level interval and get a
+percentile bootstrap over their episodes instead; the "interval unit" column says which. The
+per-cell and per-density collision tables give the pooled Wilson interval and, with >= 2 seeds,
+the t-interval over the seeds' rates in that cell. (A percentile bootstrap over 5 seed means
+covers ~85% instead of 95%, over 2 ~50%: hence the t-interval wherever the unit is the seed.)
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import pandas as pd
 
 from safelane import metrics as episode
 from safelane.evaluation.config import GRID, PLOTS
-from safelane.evaluation.metrics import bootstrap_interval, nanmean, wilson_interval
+from safelane.evaluation.metrics import bootstrap_interval, nanmean, t_interval, wilson_interval
 from safelane.metrics import EpisodeMetric
 
 REFERENCE = "rule_idm_mobil"  # the reference driver: highway-env's IDM + MOBIL drives the ego
@@ -65,31 +69,46 @@ def group_order(episodes: pd.DataFrame) -> list[str]:
     return trained + sorted(g for g in groups if g.startswith("rule_"))
 
 
-def resampling_unit(group_rows: pd.DataFrame) -> str:
-    """What a group's bootstrap resamples: training seeds (>= 2 of them), else episodes."""
-    seeds = group_rows["training_seed"].dropna().unique()
-    if len(seeds) >= 2:
-        return f"{len(seeds)} training seeds"
-    if len(seeds) == 1:
-        return "episodes (1 training seed)"
-    return "episodes (rule-based, no training)"
+def seed_count(rows: pd.DataFrame) -> int:
+    """How many training seeds ``rows`` hold (0 for a rule-based baseline)."""
+    return len(rows["training_seed"].dropna().unique())
 
 
-def mean_interval(
-    group_rows: pd.DataFrame, column: str, report_cfg: Mapping[str, Any]
-) -> tuple[float, float, float]:
-    """Mean of ``column`` and its bootstrap interval, the unit chosen by :func:`resampling_unit`."""
-    seeds = group_rows["training_seed"].dropna().unique()
-    if len(seeds) >= 2:
-        values = group_rows.groupby("training_seed")[column].mean().tolist()
-    else:
-        values = group_rows[column].tolist()
-    low, high = bootstrap_interval(
+def interval_unit(group_rows: pd.DataFrame) -> str:
+    """What a group's intervals are over: its training seeds (t-interval over the seed means,
+    >= 2 seeds), else its episodes (Wilson for the collision rate, bootstrap for the rest)."""
+    seeds = seed_count(group_rows)
+    if seeds >= 2:
+        return f"seeds (t, n={seeds})"
+    if seeds == 1:
+        return "episodes (Wilson / bootstrap; 1 training seed)"
+    return "episodes (Wilson / bootstrap; rule-based)"
+
+
+def episode_bootstrap(
+    values: Sequence[float], report_cfg: Mapping[str, Any]
+) -> tuple[float, float]:
+    """The percentile-bootstrap interval over episodes, with the report's settings."""
+    return bootstrap_interval(
         values,
         float(report_cfg["confidence"]),
         int(report_cfg["bootstrap_resamples"]),
         int(report_cfg["bootstrap_seed"]),
     )
+
+
+def mean_interval(
+    group_rows: pd.DataFrame, column: str, report_cfg: Mapping[str, Any]
+) -> tuple[float, float, float]:
+    """Mean of ``column`` and its interval, over the unit :func:`interval_unit` names: with >= 2
+    training seeds a t-interval over the seed means (the seed is the independent unit), else a
+    bootstrap over the episodes."""
+    if seed_count(group_rows) >= 2:
+        values = group_rows.groupby("training_seed")[column].mean().tolist()
+        low, high = t_interval(values, float(report_cfg["confidence"]))
+    else:
+        values = group_rows[column].tolist()
+        low, high = episode_bootstrap(values, report_cfg)
     return nanmean(values), low, high
 
 
@@ -108,17 +127,31 @@ def seed_collision_rates(rows: pd.DataFrame) -> pd.Series:
 
 
 def seed_level_interval(rows: pd.DataFrame, report_cfg: Mapping[str, Any]) -> tuple[float, float]:
-    """The seed-level (cluster) bootstrap interval of the collision rate: training seeds are
-    resampled, each contributing its collision rate; NaN with fewer than 2 seeds."""
-    rates = seed_collision_rates(rows).tolist()
-    if len(rates) < 2:
-        return (math.nan, math.nan)
-    return bootstrap_interval(
-        rates,
-        float(report_cfg["confidence"]),
-        int(report_cfg["bootstrap_resamples"]),
-        int(report_cfg["bootstrap_seed"]),
-    )
+    """The seed-level interval of the collision rate: a t-interval over the training seeds'
+    collision rates, clipped to [0, 1] (a rate cannot leave it, so clipping loses no coverage);
+    NaN with fewer than 2 seeds."""
+    low, high = t_interval(seed_collision_rates(rows).tolist(), float(report_cfg["confidence"]))
+    if math.isnan(low):
+        return (low, high)
+    return (max(low, 0.0), min(high, 1.0))
+
+
+def bracket(low: float, high: float) -> str:
+    """``[low, high]`` with two decimals, ``n/a`` where there is no interval."""
+    return "n/a" if math.isnan(low) else f"[{low:.2f}, {high:.2f}]"
+
+
+def collision_cell(rows: pd.DataFrame, report_cfg: Mapping[str, Any]) -> str:
+    """One group's collision rate in a cell or density: the pooled Wilson interval and, with >= 2
+    seeds, the seed-level t-interval beside it (one seed's episodes are not independent)."""
+    if not len(rows):
+        return "n/a"
+    rate, w_low, w_high = collision_interval(rows, float(report_cfg["confidence"]))
+    text = f"{rate:.2f} Wilson {bracket(w_low, w_high)}"
+    s_low, s_high = seed_level_interval(rows, report_cfg)
+    if not math.isnan(s_low):
+        text += f", seeds (t, n={seed_count(rows)}) {bracket(s_low, s_high)}"
+    return text
 
 
 def collision_cells(rows: pd.DataFrame, report_cfg: Mapping[str, Any]) -> list[str]:
@@ -127,8 +160,8 @@ def collision_cells(rows: pd.DataFrame, report_cfg: Mapping[str, Any]) -> list[s
     rate, w_low, w_high = collision_interval(rows, float(report_cfg["confidence"]))
     per_seed = seed_collision_rates(rows)
     s_low, s_high = seed_level_interval(rows, report_cfg)
-    seed_text = "n/a" if math.isnan(s_low) else f"[{s_low:.2f}, {s_high:.2f}]"
-    wilson_text = "n/a" if math.isnan(w_low) else f"[{w_low:.2f}, {w_high:.2f}]"
+    seed_text = bracket(s_low, s_high)
+    wilson_text = bracket(w_low, w_high)
     if math.isnan(s_low):
         wilson_text = f"**{wilson_text}**"
     else:
@@ -145,7 +178,7 @@ def n_seeds(rows: pd.DataFrame) -> str:
 COLLISION_HEADER = [
     "collision rate",
     "per-seed collision rates",
-    "seed-level {pct} (bootstrap over seeds)",
+    "seed-level {pct} (t-interval over seed means)",
     "pooled {pct} (Wilson)",
 ]
 
@@ -166,7 +199,7 @@ def summary_table(
     lines = [md_row(header), "|" + "---|" * len(header)]
     for group in group_order(episodes):
         rows = episodes[episodes["group"] == group]
-        cells = [group, n_seeds(rows), str(len(rows)), resampling_unit(rows)]
+        cells = [group, n_seeds(rows), str(len(rows)), interval_unit(rows)]
         cells += collision_cells(rows, report_cfg)
         for metric in metrics:
             if metric.name != episode.COLLISION:
@@ -177,12 +210,13 @@ def summary_table(
 
 def headline_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> str:
     """Markdown: the headline scenario's agents with collision rate, per-seed rates, both
-    intervals, mean speed and native return."""
+    intervals, mean speed and native return, and the unit the intervals are over."""
     pct = f"{float(report_cfg['confidence']):.0%}"
     header = [
         "agent",
         "training seeds",
         "episodes",
+        "interval unit",
         *(h.format(pct=pct) for h in COLLISION_HEADER),
         "mean speed [m/s]",
         "native return",
@@ -190,7 +224,8 @@ def headline_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> str
     lines = [md_row(header), "|" + "---|" * len(header)]
     for group in group_order(episodes):
         rows = episodes[episodes["group"] == group]
-        cells = [group, n_seeds(rows), str(len(rows)), *collision_cells(rows, report_cfg)]
+        cells = [group, n_seeds(rows), str(len(rows)), interval_unit(rows)]
+        cells += collision_cells(rows, report_cfg)
         cells += [
             fmt(*mean_interval(rows, m, report_cfg))
             for m in (episode.MEAN_SPEED, episode.ENV_RETURN)
@@ -211,10 +246,10 @@ def cell_label(rows: pd.DataFrame) -> str:
 
 
 def cells_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> tuple[str, list[str]]:
-    """Markdown: collision rate per cell (scenarios, then grid cells) and agent (Wilson), with a
+    """Markdown: collision rate per cell (scenarios, then grid cells) and agent (pooled Wilson
+    and, with >= 2 seeds, the t-interval over the seeds' rates: :func:`collision_cell`), with a
     flag where the reference driver collides in more than ``infeasible_above`` of its episodes;
     returns the table and the flagged cells' names."""
-    confidence = float(report_cfg["confidence"])
     threshold = float(report_cfg["infeasible_above"])
     groups = group_order(episodes)
     reference = [g for g in groups if g.startswith(REFERENCE)]
@@ -237,7 +272,7 @@ def cells_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> tuple[
         cells = [label]
         for group in groups:
             rows = at[at["group"] == group]
-            cells.append(fmt(*collision_interval(rows, confidence)) if len(rows) else "n/a")
+            cells.append(collision_cell(rows, report_cfg))
         ref = at[at["group"].isin(reference)]
         if not len(ref):
             cells.append(f"n/a ({REFERENCE} not evaluated)")
@@ -252,8 +287,9 @@ def cells_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> tuple[
     return "\n".join(lines), flagged
 
 
-def collision_by_density_table(episodes: pd.DataFrame, confidence: float) -> str:
-    """Markdown: grid cells' collision rate per density (lane counts pooled) and agent."""
+def collision_by_density_table(episodes: pd.DataFrame, report_cfg: Mapping[str, Any]) -> str:
+    """Markdown: grid cells' collision rate per density (lane counts pooled) and agent, as
+    :func:`collision_cell` gives it."""
     episodes = episodes[episodes["scenario"] == GRID]
     groups = group_order(episodes)
     header = ["density (vehicles)", *groups]
@@ -264,7 +300,7 @@ def collision_by_density_table(episodes: pd.DataFrame, confidence: float) -> str
         cells = [f"{density:g} ({vehicles})"]
         for group in groups:
             rows = at[at["group"] == group]
-            cells.append(fmt(*collision_interval(rows, confidence)) if len(rows) else "n/a")
+            cells.append(collision_cell(rows, report_cfg))
         lines.append(md_row(cells))
     return "\n".join(lines)
 
@@ -292,7 +328,8 @@ def training_logs(agents) -> dict[str, list[pd.DataFrame]]:
 def learning_curves(
     runs: list[pd.DataFrame], column: str, bins: int, report_cfg
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per frame bin: the mean over seeds of each run's bin mean, and its bootstrap interval."""
+    """Per frame bin: the mean over seeds of each run's bin mean, and its t-interval over the
+    seeds (NaN, no band, where fewer than 2 seeds reach the bin)."""
     top = max(float(run["frame"].max()) for run in runs)
     edges = np.linspace(0.0, top, int(bins) + 1)
     per_run = []
@@ -304,12 +341,7 @@ def learning_curves(
     for b in range(per_run.shape[1]):
         values = [v for v in per_run[:, b] if not math.isnan(v)]
         mean.append(nanmean(values))
-        lo, hi = bootstrap_interval(
-            values,
-            float(report_cfg["confidence"]),
-            int(report_cfg["bootstrap_resamples"]),
-            int(report_cfg["bootstrap_seed"]),
-        )
+        lo, hi = t_interval(values, float(report_cfg["confidence"]))
         low.append(lo)
         high.append(hi)
     return edges[1:], np.asarray(mean), np.asarray(low), np.asarray(high)
@@ -395,26 +427,53 @@ def plot_learning_curves(logs, path: Path, report_cfg) -> None:
         ax.set(xlabel="frame", ylabel=column, title=title)
         if logs:
             ax.legend(fontsize=8)
-    fig.suptitle("learning curves: mean over training seeds, 95% bootstrap band")
+    pct = f"{float(report_cfg['confidence']):.0%}"
+    fig.suptitle(f"learning curves: mean over training seeds, {pct} t-interval band over seeds")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
-def plot_collision_vs_density(episodes: pd.DataFrame, path: Path, confidence: float) -> None:
+def error_bars(rate: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """``errorbar``'s yerr from interval bounds; no bar (0) where there is no interval."""
+    return np.nan_to_num(np.array([rate - low, high - rate]), nan=0.0)
+
+
+def plot_collision_vs_density(episodes: pd.DataFrame, path: Path, report_cfg) -> None:
+    """Collision rate per density: pooled Wilson bars (thin) and, for groups with >= 2 seeds, the
+    t-interval over the seeds' rates (thick, behind)."""
     plt = _pyplot()
+    confidence = float(report_cfg["confidence"])
     fig, ax = plt.subplots(figsize=(6, 4))
     for group in group_order(episodes):
         rows = episodes[episodes["group"] == group]
         densities = sorted(rows["density"].unique())
-        stats = [collision_interval(rows[rows["density"] == d], confidence) for d in densities]
-        rate = np.array([s[0] for s in stats])
-        err = np.array([[s[0] - s[1] for s in stats], [s[2] - s[0] for s in stats]])
-        ax.errorbar(densities, rate, yerr=err, marker="o", capsize=3, label=group)
+        at = [rows[rows["density"] == d] for d in densities]
+        rate, w_low, w_high = np.array([collision_interval(r, confidence) for r in at]).T
+        line = ax.errorbar(
+            densities,
+            rate,
+            yerr=error_bars(rate, w_low, w_high),
+            marker="o",
+            capsize=3,
+            label=group,
+        )
+        if seed_count(rows) >= 2:
+            s_low, s_high = np.array([seed_level_interval(r, report_cfg) for r in at]).T
+            ax.errorbar(
+                densities,
+                rate,
+                yerr=error_bars(rate, s_low, s_high),
+                fmt="none",
+                elinewidth=5,
+                alpha=0.3,
+                color=line.lines[0].get_color(),
+            )
+    pct = f"{confidence:.0%}"
     ax.set(
         xlabel="vehicles_density",
         ylabel="collision rate",
-        title="collision rate vs density (Wilson 95%)",
+        title=f"collision rate vs density: pooled Wilson {pct} (thin),\nt over seeds {pct} (thick)",
         ylim=(-0.05, 1.05),
     )
     ax.legend(fontsize=8)
@@ -444,7 +503,11 @@ def plot_ttc_vs_density(
             )
         ax.set(xlabel="vehicles_density", ylabel="steps per episode", title=f"TTC < {t:g} s")
         ax.legend(fontsize=8)
-    fig.suptitle("TTC violations vs density (mean, 95% bootstrap)")
+    pct = f"{float(report_cfg['confidence']):.0%}"
+    fig.suptitle(
+        f"TTC violations vs density (mean, {pct} t-interval over seeds; one seed or rule-based: "
+        "bootstrap over episodes)"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -483,13 +546,20 @@ def describe_scenario(name: str, scenario: Mapping[str, Any]) -> str:
 
 
 QUOTE_NOTE = (
-    "Collision rate: quote the **bold** interval: the seed-level one (training seeds resampled, "
-    "each seed's collision rate) when an agent has >= 2 training seeds; the pooled Wilson "
-    "interval treats every episode as independent, which episodes of one seed (the same weights) "
-    "are not. With one seed, and for the rule-based baselines, only the Wilson interval exists. "
-    "With few seeds the seed-level interval is only the spread of the seeds' rates (a point when "
-    "they agree): read it with the per-seed rates, and train more seeds before taking it as a "
-    "confidence interval."
+    "Collision rate: quote the **bold** interval: the seed-level one (a Student t-interval over "
+    "the training seeds' collision rates, n - 1 degrees of freedom, clipped to [0, 1]) when an "
+    "agent has >= 2 training seeds; the pooled Wilson interval treats every episode as "
+    "independent, which episodes of one seed (the same weights) are not. With one seed, and for "
+    "the rule-based baselines, there is no seed-level interval (n/a): only the Wilson one, over "
+    "episodes. The t-interval assumes roughly normal seed rates and is a point when they all "
+    "agree (e.g. all 0): read it with the per-seed rates."
+)
+
+
+CELLS_NOTE = (
+    "Each entry: the pooled collision rate with its Wilson {pct} interval (every episode as "
+    "independent) and, for an agent with >= 2 training seeds, the {pct} t-interval over its "
+    "seeds' collision rates in that cell (`seeds (t, n=...)`), the one to quote."
 )
 
 
@@ -555,9 +625,9 @@ def setup_text(grid: Mapping[str, Any], seeds: list, checkpoints: int, rules: li
 
 def grid_note(pct: str) -> str:
     """How to read the agents x metrics tables."""
-    return f"""{QUOTE_NOTE} Other columns: mean per episode, percentile-bootstrap {pct} interval over the
-"interval unit" (training seeds: each seed's episodes averaged first; a single seed or a
-rule-based baseline: episodes). TTC / headway columns count steps below the threshold. The shaped
+    return f"""{QUOTE_NOTE} Other columns: mean per episode and its {pct} interval over the "interval
+unit": with >= 2 training seeds a t-interval over the seed means (each seed's episodes averaged
+first); a single seed or a rule-based baseline: a percentile bootstrap over episodes. TTC / headway columns count steps below the threshold. The shaped
 return is each agent's own training reward: it is not comparable across agents (rule-based
 baselines have none). `{REFERENCE}` is the reference driver: highway-env's IDM + MOBIL drives the
 ego, as it drives the traffic."""
@@ -585,13 +655,13 @@ def build_report(
             f"### {describe_scenario(name, scenario)}\n\n{summary_table(rows, metrics, report_cfg)}"
         )
     cells, flagged = cells_table(episodes, report_cfg)
-    by_density = collision_by_density_table(episodes, confidence)
+    by_density = collision_by_density_table(episodes, report_cfg)
     logs = training_logs(agents)
     block = int(report_cfg["block_episodes"])
     blocks_md, blocks = block_table(logs, block)
 
     plot_learning_curves(logs, directory / PLOTS[0], report_cfg)
-    plot_collision_vs_density(on_grid, directory / PLOTS[1], confidence)
+    plot_collision_vs_density(on_grid, directory / PLOTS[1], report_cfg)
     plot_ttc_vs_density(on_grid, ttc, directory / PLOTS[2], report_cfg)
     plot_training_blocks(blocks, block, directory / PLOTS[3])
 
@@ -618,13 +688,17 @@ def build_report(
 
 {(chr(10) * 2).join(scenario_sections) if scenario_sections else "_no scenarios_"}
 
-## Collision rate per cell (Wilson {pct}) and cells infeasible even for the reference driver
+## Collision rate per cell and cells infeasible even for the reference driver
+
+{CELLS_NOTE.format(pct=pct)}
 
 {flag_note}
 
 {cells}
 
-## Collision rate per density (grid cells, all lane counts pooled; Wilson {pct})
+## Collision rate per density (grid cells, all lane counts pooled)
+
+{CELLS_NOTE.format(pct=pct)}
 
 {by_density}
 
