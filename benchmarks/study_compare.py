@@ -2,9 +2,10 @@
 
 Reads ``evaluate.py``'s ``episodes.csv`` and, for each pair ``A:B``, compares the agents' per-seed
 means (each training seed's episodes averaged first, as the report's seed-level intervals do) in one
-scenario: the difference A - B, its 95% bootstrap interval (seeds resampled within each agent) and an
-exact permutation test over the seed labels (two-sided p, which decides the verdict at 0.05).
-Lower is better for collisions and the
+scenario: the difference A - B, its 95% Welch t-interval (each agent's seed means with their own
+spread; a percentile bootstrap over 5 seeds per agent undercovers) and an exact permutation test over
+the seed labels (two-sided p = k/N: k of the N relabellings at least as extreme; it decides the
+verdict at 0.05). Lower is better for collisions and the
 TTC / headway counts, higher for the native return and speed.
 
     python benchmarks/study_compare.py outputs/study_eval/episodes.csv \\
@@ -15,11 +16,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-import warnings
 
 import numpy as np
 import pandas as pd
-from scipy import stats
+
+from safelane.evaluation.metrics import permutation_count, welch_interval
 
 METRICS = {  # column: (label, higher is better)
     "collision": ("collision rate", False),
@@ -31,34 +32,24 @@ METRICS = {  # column: (label, higher is better)
 }
 
 
-def difference(a: np.ndarray, b: np.ndarray, seed: int = 0) -> tuple[float, float, float, float]:
-    """A - B of the means, its percentile-bootstrap interval and the permutation test's p."""
+def difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float, int, int]:
+    """A - B of the means, its 95% Welch t-interval and the exact permutation test's (k, N):
+    p = k / N."""
     diff = float(a.mean() - b.mean())
-    if np.ptp(np.concatenate([a, b])) == 0:
-        return diff, diff, diff, 1.0
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # degenerate resamples of tiny samples
-        boot = stats.bootstrap(
-            (a, b),
-            lambda x, y, axis: np.mean(x, axis=axis) - np.mean(y, axis=axis),
-            method="percentile",
-            n_resamples=5000,
-            random_state=np.random.default_rng(seed),
-        )
-        perm = stats.permutation_test(
-            (a, b),
-            lambda x, y, axis: np.mean(x, axis=axis) - np.mean(y, axis=axis),
-            permutation_type="independent",
-            n_resamples=np.inf,
-            random_state=np.random.default_rng(seed),
-        )
-    low, high = boot.confidence_interval
-    return diff, float(low), float(high), float(perm.pvalue)
+    low, high = welch_interval(a, b, 0.95)
+    k, n = permutation_count(a, b)
+    return diff, low, high, k, n
+
+
+def p_text(k: int, n: int) -> str:
+    """The exact test's p as the count it is, ``k/N`` (2/252, not a rounded 0.01)."""
+    return f"{k}/{n}"
 
 
 def verdict(diff: float, p: float, higher_is_better: bool | None) -> str:
-    """By the permutation test (p < 0.05), the conservative one: with 5 seeds per agent the
-    percentile bootstrap's interval is too narrow to decide on its own."""
+    """By the exact permutation test (p < 0.05), which assumes nothing about the seeds'
+    distribution; the Welch interval, which assumes roughly normal seed means, is shown beside it
+    and may disagree near the threshold."""
     if higher_is_better is None:
         return "-"
     if p >= 0.05 or diff == 0:
@@ -75,8 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     episodes = pd.read_csv(args.episodes_csv)
     episodes = episodes[episodes["scenario"] == args.scenario]
     per_seed = episodes.groupby(["group", "training_seed"])[list(METRICS)].mean()
-    print(f"Scenario `{args.scenario}`; A - B of per-seed means, 95% bootstrap interval, p (exact")
-    print("permutation test over the seeds).\n")
+    print(f"Scenario `{args.scenario}`; A - B of per-seed means, 95% Welch t-interval, p = k/N")
+    print("(exact permutation test over the seeds: k of the N relabellings as extreme).\n")
     print("| A | B | metric | A | B | A - B [95%] | p | verdict |")
     print("|---|---|---|---|---|---|---|---|")
     for pair in args.pairs.split(","):
@@ -89,10 +80,11 @@ def main(argv: list[str] | None = None) -> int:
         for column, (label, higher) in METRICS.items():
             a = per_seed.loc[name_a, column].to_numpy(float)
             b = per_seed.loc[name_b, column].to_numpy(float)
-            diff, low, high, p = difference(a, b)
+            diff, low, high, k, n = difference(a, b)
             print(
                 f"| {name_a} | {name_b} | {label} | {a.mean():.3f} | {b.mean():.3f} | "
-                f"{diff:+.3f} [{low:+.3f}, {high:+.3f}] | {p:.2f} | {verdict(diff, p, higher)} |"
+                f"{diff:+.3f} [{low:+.3f}, {high:+.3f}] | {p_text(k, n)} | "
+                f"{verdict(diff, k / n, higher)} |"
             )
     return 0
 

@@ -1,7 +1,8 @@
 """Intervals that mean what they say: the t-interval over a few training seeds' means (and
 Welch's for a difference), its coverage, the exact permutation test's count, and where the report
-uses them."""
+and ``benchmarks/study_compare.py`` use them."""
 
+import importlib.util
 import itertools
 import math
 from fractions import Fraction
@@ -9,6 +10,7 @@ from fractions import Fraction
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import REPO_ROOT
 from scipy import stats
 
 from safelane.evaluation.metrics import (
@@ -139,6 +141,54 @@ def test_centred_permutation_test_counts_the_ties_the_uncentred_one_misses(offse
 def test_permutation_count_is_the_brute_force_enumeration(a, b):
     (exact_a, float_a), (exact_b, float_b) = decimals(0, a), decimals(0, b)
     assert permutation_count(float_a, float_b) == brute_force_count(exact_a, exact_b)
+
+
+# -- study_compare.py ------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def study_compare():
+    path = REPO_ROOT / "benchmarks" / "study_compare.py"
+    spec = importlib.util.spec_from_file_location("study_compare", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_study_compare_prints_welch_intervals_and_exact_p_as_counts(
+    study_compare, tmp_path, capsys
+):
+    rates = {"shield": [0.0] * 5, "baseline": [0.06, 0.05, 0.05, 0.13, 0.04]}
+    rows = []
+    for group, per_seed in rates.items():
+        for seed, rate in enumerate(per_seed):
+            for i in range(100):
+                rows.append(
+                    {
+                        "group": group,
+                        "training_seed": seed,
+                        "scenario": "highway-v0",
+                        "collision": float(i < round(rate * 100)),
+                        "env_return": 28.0 + seed + (group == "shield"),
+                        "mean_speed": 21.0,
+                        "ttc_violations_3s": 0.0,
+                        "unsafe_headway_1s": 0.0,
+                        "lane_changes": 1.0,
+                    }
+                )
+    csv = tmp_path / "episodes.csv"
+    pd.DataFrame(rows).to_csv(csv, index=False)
+    assert study_compare.main([str(csv), "--pairs", "shield:baseline"]) == 0
+    out = capsys.readouterr().out
+    assert "Welch t-interval" in out and "bootstrap" not in out
+    line = next(row for row in out.splitlines() if "| collision rate |" in row)
+    low, high = welch_interval(rates["shield"], rates["baseline"])
+    assert f"-0.066 [{low:+.3f}, {high:+.3f}] | 2/252 | A better |" in line  # 0.008, not 0.01
+    speed = next(row for row in out.splitlines() if "| mean speed [m/s] |" in row)
+    assert "+0.000 [+0.000, +0.000] | 252/252 | not distinguishable |" in speed
+    ret = next(row for row in out.splitlines() if "| native return |" in row)
+    assert "| 112/252 |" in ret  # shifted by 1, seeds 0-4 on both sides: k from the enumeration
+    exact = [Fraction(28 + s) for s in range(5)]
+    assert brute_force_count([v + 1 for v in exact], exact) == (112, 252)
+    assert study_compare.p_text(2, 252) == "2/252"
 
 
 # -- the report ------------------------------------------------------------------------------------
