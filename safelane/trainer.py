@@ -196,6 +196,8 @@ def make_parts(cfg: DictConfig) -> Parts:
 AUTO_COMPILE_MIN_UPDATES = 20_000
 #: torch's loggers that note, while compiling on a CPU machine, that there is no CUDA runtime
 #: and that a profiler range (TorchRL's) is ignored
+#: the global whose size Dynamo guards on (``tensordict.utils._TENSORCLASS_MEMO``)
+MEMO_GUARD = "_TENSORCLASS_MEMO"
 COMPILE_NOTES_LOGGERS = ("torch.utils.cpp_extension", "torch._dynamo.variables.ctx_manager")
 
 
@@ -254,7 +256,7 @@ def make_update_step(
         target_updater.step()
         return loss.detach(), grad_norm
 
-    compiled_step = torch.compile(step)
+    compiled_step = torch.compile(step, options={"guard_filter_fn": _without_memo_guards})
     for name in COMPILE_NOTES_LOGGERS:  # notes of no use to a user (no CUDA on a CPU machine...)
         logging.getLogger(name).setLevel(logging.ERROR)
 
@@ -265,6 +267,14 @@ def make_update_step(
             return compiled_step(sample)
 
     return quiet_step
+
+
+def _without_memo_guards(guards) -> list[bool]:
+    """The compiled step's guards less those on the size of tensordict's tensorclass memo (a
+    cache of ``is_tensorclass`` answers, grown by every new type a TensorDict meets anywhere:
+    an evaluation, a checkpoint): each growth recompiled the step (~11 s here), and after
+    ``torch._dynamo.config.recompile_limit`` of them it ran eager for the rest of the run."""
+    return [MEMO_GUARD not in guard.name for guard in guards]
 
 
 def optimisation_step(

@@ -4,9 +4,11 @@ import os
 from pathlib import Path
 
 import pytest
+import tensordict.utils as tensordict_utils
 import torch
 from conftest import REPO_ROOT, run_script
 
+from safelane import trainer
 from safelane.checkpoint import load_agent
 
 PRESETS = ["baseline", "full", "no_adaptive", "no_per", "single_objective"]
@@ -202,3 +204,30 @@ def test_greedy_evaluation_batched_gives_the_single_env_metrics(compose_config):
         single, parts.actor, six, table, seconds
     )
     assert [greedy_eval_batch(n) for n in (1, 5, 37, 64, 100)] == [1, 5, 1, 32, 25]
+
+
+@pytest.mark.skipif(
+    not trainer.has_cpp_compiler(), reason="torch.compile needs a C++ compiler on a CPU"
+)
+def test_the_compiled_update_does_not_recompile_when_tensordict_meets_a_new_type(compose_config):
+    """Dynamo guards on the size of tensordict's tensorclass memo, which grows with every new
+    type a TensorDict meets (an evaluation, a checkpoint): the compiled step drops that guard,
+    so it compiles once per run instead of ~11 s per new type, then eager past Dynamo's limit."""
+    from tensordict import is_tensorclass
+    from torch._dynamo.utils import counters
+
+    cfg = compose_config("experiment=smoke", "agent.compile=true")
+    parts = trainer.make_parts(cfg)
+    parts.replay_buffer.extend(parts.env.rollout(40, break_when_any_done=False))
+    parts.update_step(parts.replay_buffer.sample())  # compiles
+    compiled_frames = counters["frames"]["total"]
+    assert compiled_frames > 0
+
+    class NewType:  # a type the memo has not seen
+        pass
+
+    memo = len(tensordict_utils._TENSORCLASS_MEMO)
+    assert not is_tensorclass(NewType) and len(tensordict_utils._TENSORCLASS_MEMO) == memo + 1
+    loss, grad_norm = parts.update_step(parts.replay_buffer.sample())
+    assert torch.isfinite(loss) and torch.isfinite(grad_norm)
+    assert counters["frames"]["total"] == compiled_frames  # no frame compiled again
