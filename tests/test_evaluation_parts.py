@@ -397,3 +397,36 @@ def test_auto_workers_are_one_per_core_for_a_long_evaluation_only(compose_config
     assert worker_count(smoke, [None] * 8) == 1  # 12 episodes per agent
     assert AUTO_WORKERS_MIN_EPISODES > 12
     assert worker_count({**smoke, "workers": 3}, [None] * 8) == 3
+
+
+def test_the_table_1_analogue_gives_returns_and_collision_rates_per_block_with_the_seed_range():
+    """Per block of episodes: the mean over seeds of each run's block mean, and the range of
+    those run means, for the shaped and native returns and the collision rate."""
+    from safelane.evaluation.report import block_table
+
+    def run(collisions, native):
+        n = len(collisions)
+        return pd.DataFrame(
+            {
+                "episode": range(n),
+                "collision": collisions,
+                "env_return": native,
+                "shaped_return": [2 * v for v in native],
+            }
+        )
+
+    logs = {
+        "full": [run([1, 1, 0, 0], [10, 20, 30, 30]), run([1, 0, 0, 0], [20, 20, 40, 40])],
+        "baseline": [run([1, 1, 1, 0], [5, 5, 5, 5])],
+    }
+    text, table = block_table(logs, block=2)
+    lines = text.splitlines()
+    assert "full collision rate" in lines[0] and "baseline collision rate" in lines[0]
+    first = dict(zip(lines[0].strip("|").split("|"), lines[2].strip("|").split("|"), strict=True))
+    first = {k.strip(): v.strip() for k, v in first.items()}
+    assert first["training episodes"] == "1-2"
+    assert first["full collision rate"].startswith("0.75 [0.50, 1.00] (n=2)")
+    assert first["full native"].startswith("17.50 [15.00, 20.00] (n=2)")
+    assert first["baseline collision rate"] == "1.00 (n=1)"  # one seed: no range
+    second = table[(table["group"] == "full") & (table["block"] == 1)].iloc[0]
+    assert second["collision"] == 0 and second["native"] == 35 and second["shaped"] == 70

@@ -347,45 +347,54 @@ def learning_curves(
     return edges[1:], np.asarray(mean), np.asarray(low), np.asarray(high)
 
 
+#: the Table 1 analogue's columns: (name in the table, episodes.csv column)
+BLOCK_COLUMNS = (
+    ("shaped", episode.SHAPED_RETURN),
+    ("native", episode.ENV_RETURN),
+    ("collision", "collision"),
+)
+
+
 def block_table(logs: Mapping[str, list[pd.DataFrame]], block: int) -> tuple[str, pd.DataFrame]:
-    """The paper's Table 1 analogue: mean shaped and native training return per block of
-    ``block`` episodes, averaged over a group's seeds."""
+    """The paper's Table 1 analogue: mean shaped and native training return and collision rate
+    per block of ``block`` episodes; each cell the mean over a group's seeds of each run's block
+    mean, with the range of those seed means where there are two or more."""
     records = []
     for group, runs in logs.items():
         for seed_index, run in enumerate(runs):
-            if episode.SHAPED_RETURN not in run or episode.ENV_RETURN not in run:
+            if not all(column in run for _, column in BLOCK_COLUMNS):
                 continue
             blocks = run.assign(block=run["episode"] // block).groupby("block")
             for b, rows in blocks:
-                records.append(
-                    {
-                        "group": group,
-                        "run": seed_index,
-                        "block": int(b),
-                        "shaped": rows[episode.SHAPED_RETURN].mean(),
-                        "native": rows[episode.ENV_RETURN].mean(),
-                    }
-                )
+                record = {"group": group, "run": seed_index, "block": int(b)}
+                record.update({name: rows[column].mean() for name, column in BLOCK_COLUMNS})
+                records.append(record)
     if not records:
         return "_no training episode logs found_", pd.DataFrame()
     frame = pd.DataFrame(records)
-    table = frame.groupby(["block", "group"]).agg(
-        shaped=("shaped", "mean"), native=("native", "mean"), seeds=("run", "nunique")
-    )
+    aggregates = {"seeds": ("run", "nunique")}
+    for name, _ in BLOCK_COLUMNS:
+        aggregates.update({name: (name, "mean"), f"{name}_min": (name, "min")})
+        aggregates[f"{name}_max"] = (name, "max")
+    table = frame.groupby(["block", "group"]).agg(**aggregates)
     groups = sorted(frame["group"].unique())
     header = ["training episodes"]
     for group in groups:
-        header += [f"{group} shaped†", f"{group} native"]
+        header += [f"{group} shaped†", f"{group} native", f"{group} collision rate"]
     lines = [md_row(header), "|" + "---|" * len(header)]
     for b in sorted(frame["block"].unique()):
         cells = [f"{b * block + 1}-{(b + 1) * block}"]
         for group in groups:
-            if (b, group) in table.index:
-                row = table.loc[(b, group)]
-                seeds = f" (n={int(row['seeds'])})"
-                cells += [fmt(row["shaped"]) + seeds, fmt(row["native"]) + seeds]
-            else:
-                cells += ["n/a", "n/a"]
+            if (b, group) not in table.index:
+                cells += ["n/a"] * len(BLOCK_COLUMNS)
+                continue
+            row = table.loc[(b, group)]
+            seeds = int(row["seeds"])
+            for name, _ in BLOCK_COLUMNS:
+                spread = (
+                    f" [{fmt(row[f'{name}_min'])}, {fmt(row[f'{name}_max'])}]" if seeds > 1 else ""
+                )
+                cells.append(f"{fmt(row[name])}{spread} (n={seeds})")
         lines.append(md_row(cells))
     return "\n".join(lines), table.reset_index()
 
@@ -702,10 +711,12 @@ def build_report(
 
 {by_density}
 
-## Training return per block of {block} episodes (the paper's Table 1 analogue)
+## Training return and collisions per block of {block} episodes (the paper's Table 1 analogue)
 
 Mean over a group's training runs (n = runs with episodes in the block) of each run's block mean,
-from the runs' training `episodes.csv`. † shaped = the agent's own reward, not comparable across agents.
+in brackets the range of those run means (the lowest and highest seed), from the runs' training
+`episodes.csv`; collision rate = the share of the block's episodes that ended in a crash.
+† shaped = the agent's own reward, not comparable across agents.
 
 {blocks_md}
 
