@@ -35,6 +35,16 @@ def run_script(
     return script_server.run(target, cwd=cwd, env=env, timeout=timeout)
 
 
+def train_smoke_run(run_dir: Path) -> subprocess.CompletedProcess:
+    """A real ``train.py experiment=smoke`` run into ``run_dir`` (60 frames, checkpoints at 40
+    and 60), asserted to succeed."""
+    out = run_script(
+        "train.py", "experiment=smoke", "progress_bar=false", f"hydra.run.dir={run_dir}"
+    )
+    assert out.returncode == 0, out.stderr
+    return out
+
+
 @pytest.fixture
 def compose_config():
     """Compose the project's Hydra config with overrides, as ``train.py`` would."""

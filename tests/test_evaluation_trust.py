@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import REPO_ROOT, run_script
+from conftest import REPO_ROOT, run_script, train_smoke_run
 from omegaconf import OmegaConf
 
 from safelane.evaluation.config import EvaluationError
@@ -83,10 +83,7 @@ def peer(tmp_path_factory):
 def training_run(tmp_path_factory):
     """A real train.py run directory (checkpoints/, episodes.csv, logs/, .hydra/)."""
     run_dir = tmp_path_factory.mktemp("train") / "run"
-    out = run_script(
-        "train.py", "experiment=smoke", "progress_bar=false", f"hydra.run.dir={run_dir}"
-    )
-    assert out.returncode == 0, out.stderr
+    train_smoke_run(run_dir)
     assert {"checkpoints", "episodes.csv", ".hydra"} <= {p.name for p in run_dir.iterdir()}
     return run_dir
 

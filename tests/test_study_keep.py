@@ -7,17 +7,14 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from conftest import REPO_ROOT, run_script
+from conftest import REPO_ROOT, run_script, train_smoke_run
 
 
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory):
     """A real train.py run (experiment=smoke: 60 frames, checkpoints at 40 and 60)."""
     run_dir = tmp_path_factory.mktemp("train") / "run"
-    out = run_script(
-        "train.py", "experiment=smoke", "progress_bar=false", f"hydra.run.dir={run_dir}"
-    )
-    assert out.returncode == 0, out.stderr
+    out = train_smoke_run(run_dir)
     (run_dir.parent / "console.txt").write_text(out.stdout)
     return run_dir
 
