@@ -101,7 +101,7 @@ def make_target_updater(agent_cfg: Mapping[str, Any], loss: DQNLoss) -> TargetNe
 
 def make_optimizer(agent_cfg: Mapping[str, Any], loss: DQNLoss) -> torch.optim.Optimizer:
     """Adam, as PyTorch's fused kernel: the same update rule as its default per-parameter loop,
-    in one call for all parameters (an optimizer step 0.5 -> 0.17 ms for the paper's MLP, one
-    CPU thread; ``benchmarks/profile_train.py --only update``). A resumed run keeps the
+    in one call for all parameters (an optimizer step ~0.75 -> 0.30 ms for the paper's MLP, one
+    CPU thread: ``benchmarks/profile_train.py --only update``, call by call). A resumed run keeps the
     implementation its saved optimizer state names."""
     return torch.optim.Adam(loss.parameters(), lr=float(agent_cfg["lr"]), fused=True)

@@ -14,7 +14,7 @@ from safelane.sim import simulate_together
 
 def _base(env: EnvBase) -> EnvBase:
     """The env under a ``TransformedEnv``, else ``env`` (by type: ``hasattr`` on a TorchRL env
-    that lacks the attribute lists its whole ``dir()``, ~0.3 ms, once per sub-env step)."""
+    that lacks the attribute lists its whole ``dir()``, once per sub-env step: seen in cProfile)."""
     return env.base_env if isinstance(env, TransformedEnv) else env
 
 

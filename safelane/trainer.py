@@ -194,10 +194,10 @@ def make_parts(cfg: DictConfig) -> Parts:
 #: this project's 2-core CPU, compiling took 12-16 s and an update went from 6.3 to 4.4 ms
 #: (``benchmarks/profile_train.py --only update --compile``; docs/throughput.md).
 AUTO_COMPILE_MIN_UPDATES = 20_000
-#: torch's loggers that note, while compiling on a CPU machine, that there is no CUDA runtime
-#: and that a profiler range (TorchRL's) is ignored
 #: the global whose size Dynamo guards on (``tensordict.utils._TENSORCLASS_MEMO``)
 MEMO_GUARD = "_TENSORCLASS_MEMO"
+#: torch's loggers that note, while compiling on a CPU machine, that there is no CUDA runtime
+#: and that a profiler range (TorchRL's) is ignored
 COMPILE_NOTES_LOGGERS = ("torch.utils.cpp_extension", "torch._dynamo.variables.ctx_manager")
 
 
@@ -272,7 +272,8 @@ def make_update_step(
 def _without_memo_guards(guards) -> list[bool]:
     """The compiled step's guards less those on the size of tensordict's tensorclass memo (a
     cache of ``is_tensorclass`` answers, grown by every new type a TensorDict meets anywhere:
-    an evaluation, a checkpoint): each growth recompiled the step (~11 s here), and after
+    an evaluation, a checkpoint): each growth recompiled the step (as long as its first compile,
+    11.0 s in ``profile_train.py --only update --compile`` at 99a87a7), and after
     ``torch._dynamo.config.recompile_limit`` of them it ran eager for the rest of the run."""
     return [MEMO_GUARD not in guard.name for guard in guards]
 
