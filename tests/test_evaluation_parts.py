@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
 from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.graphics import VehicleGraphics
 from omegaconf import OmegaConf
 from torchrl.envs.utils import step_mdp
 
@@ -19,6 +20,7 @@ from safelane.evaluation.metrics import t_interval, wilson_interval
 from safelane.evaluation.policies import KeepLanePolicy
 from safelane.evaluation.runner import run_episode
 from safelane.metrics import episode_metrics
+from safelane.sim.idm_ego import FastIDMMobilEgo, IDMMobilEgo
 from safelane.sim.vehicles import FastIDMVehicle
 from safelane.torchrl_access import gym_env
 
@@ -197,8 +199,20 @@ def test_idm_mobil_drives_the_ego_exactly_as_highway_env_drives_its_traffic(smok
             td = step_mdp(td)
         ego = highway.vehicle
         # the fast simulation drives the IDM ego with the class it uses for its IDM traffic
-        assert type(ego) is (FastIDMVehicle if fast_sim else IDMVehicle)
-        assert {type(v) for v in highway.road.vehicles} == {type(ego)}
+        traffic_class = FastIDMVehicle if fast_sim else IDMVehicle
+        assert type(ego) is (FastIDMMobilEgo if fast_sim else IDMMobilEgo)
+        assert issubclass(type(ego), traffic_class)
+        others = [v for v in highway.road.vehicles if v is not ego]
+        assert {type(v) for v in others} == {traffic_class}
+        # drawn as highway-env draws its own ego (#21): green, red once crashed; traffic blue
+        assert VehicleGraphics.get_color(others[0]) == VehicleGraphics.BLUE
+        assert VehicleGraphics.get_color(ego) == (
+            VehicleGraphics.RED if ego.crashed else VehicleGraphics.EGO_COLOR
+        )
+        ego.crashed = not ego.crashed
+        assert VehicleGraphics.get_color(ego) == (
+            VehicleGraphics.RED if ego.crashed else VehicleGraphics.EGO_COLOR
+        )
     env.close()
 
 

@@ -16,7 +16,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
 from safelane.sim import FastHighwayEnv, FastHighwayEnvFast
-from safelane.sim.vehicles import FAST_VEHICLE_CLASSES
+from safelane.sim.idm_ego import FastIDMMobilEgo, IDMMobilEgo
 from safelane.torchrl_access import gym_env
 from safelane.transforms.actions import KEEP_LANE, LANE_LEFT, LANE_RIGHT
 
@@ -72,49 +72,42 @@ class MobilPolicy:
         return tensordict
 
 
-def idm_vehicle_class(highway) -> type:
-    """The class highway-env's IDM traffic has in ``highway``: ``IDMVehicle``, or, in SafeLane's
-    fast simulation, the accelerated subclass the fast env swaps in for it
-    (:data:`safelane.sim.vehicles.FAST_VEHICLE_CLASSES`)."""
-    if isinstance(highway, (FastHighwayEnv, FastHighwayEnvFast)):
-        return FAST_VEHICLE_CLASSES.get(IDMVehicle, IDMVehicle)
-    return IDMVehicle
-
-
 class IdmMobilPolicy:
-    drives_itself = True  # the env ignores its actions: no shield can mask them
-
     """The reference driver (``rule_idm_mobil``): the ego driven exactly as highway-env drives its
     other vehicles, by IDM (speed: accelerates, brakes) and MOBIL (lane changes).
 
     At the first decision of every episode (right after the reset), the ego is replaced, in
     ``road.vehicles`` (same position in the list) and as the env's controlled vehicle, by
-    ``IDMVehicle.create_from(ego)``: the same position, heading, speed (25 m/s), target lane and
-    target speed (25 m/s), IDM/MOBIL parameters at the class defaults (``DELTA`` = 4, not drawn from
-    the road's RNG, so the seeded traffic is the same as every other agent's). In SafeLane's fast
-    simulation its class is then swapped for the fast IDM class, exactly as the fast env does for
-    its traffic (:func:`idm_vehicle_class`). The env is told not to forward actions to the ego
-    (highway-env's ``manual_control``), so ``road.act()`` calls the ego's ``act()`` once per
-    simulation frame, like every other vehicle's; the action this policy writes is ignored.
+    ``IDMMobilEgo.create_from(ego)`` (highway-env's ``IDMVehicle``, drawn in the ego's colour): the
+    same position, heading, speed (25 m/s), target lane and target speed (25 m/s), IDM/MOBIL
+    parameters at the class defaults (``DELTA`` = 4, not drawn from the road's RNG, so the seeded
+    traffic is the same as every other agent's). In SafeLane's fast simulation its class is then
+    swapped for ``FastIDMMobilEgo``, built on the fast IDM class the fast env swaps in for its
+    traffic. The env is told not to forward actions to the ego (highway-env's ``manual_control``),
+    so ``road.act()`` calls the ego's ``act()`` once per simulation frame, like every other
+    vehicle's; the action this policy writes is ignored.
     """
+
+    drives_itself = True  # the env ignores its actions: no shield can mask them
 
     def __init__(self, env: EnvBase):
         self.env = env
         highway = gym_env(env).unwrapped
         highway.config["manual_control"] = True  # the env never forwards an action to the ego
-        self.idm_class = idm_vehicle_class(highway)
+        fast = isinstance(highway, (FastHighwayEnv, FastHighwayEnvFast))
+        self.ego_class = FastIDMMobilEgo if fast else IDMMobilEgo
         self.action = one_hot_action(env, KEEP_LANE)
 
     def take_over(self) -> None:
         """Replace the env's ego by an IDM vehicle, once per episode."""
         highway = gym_env(self.env).unwrapped
         ego = highway.vehicle
-        if ego is None or type(ego) is self.idm_class:
+        if ego is None or type(ego) is self.ego_class:
             return  # already driven by IDM/MOBIL this episode
-        idm = IDMVehicle.create_from(ego)
+        idm = IDMMobilEgo.create_from(ego)
         if isinstance(ego, IDMVehicle):  # env.longitudinal=idm's lane-decision ego (no MOBIL)
             idm.target_speed = ego.speed  # at the reset: 25 m/s, the MDP ego's target speed
-        idm.__class__ = self.idm_class  # a no-op on the stock simulation
+        idm.__class__ = self.ego_class  # a no-op on the stock simulation
         road = highway.road
         road.vehicles[road.vehicles.index(ego)] = idm
         highway.controlled_vehicles[highway.controlled_vehicles.index(ego)] = idm

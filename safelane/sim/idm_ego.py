@@ -25,13 +25,17 @@ from safelane.sim.substep import register_vector_type
 from safelane.sim.traffic import register_idm_row_type
 from safelane.sim.vehicles import FastIDMVehicle, FastMDPVehicle
 
-__all__ = ["FastLaneDecisionIDMVehicle", "IDMLongitudinal", "LaneDecisionIDMVehicle"]
+__all__ = [
+    "FastIDMMobilEgo",
+    "FastLaneDecisionIDMVehicle",
+    "IDMLongitudinal",
+    "IDMMobilEgo",
+    "LaneDecisionIDMVehicle",
+]
 
 
-class _LaneDecisionMixin:
-    """``act("LANE_LEFT" | "IDLE" | "LANE_RIGHT")`` sets the target lane exactly as highway-env's
-    ``ControlledVehicle.act`` does; the IDM vehicle's own ``act`` then steers and accelerates
-    (MOBIL is off: ``enable_lane_change = False``)."""
+class _EgoColour:
+    """An IDM ego drawn as highway-env draws its own (MDP) ego, not in the traffic's blue."""
 
     @property
     def color(self) -> tuple[int, ...] | None:
@@ -50,6 +54,12 @@ class _LaneDecisionMixin:
     @color.setter
     def color(self, value: tuple[int, ...] | None) -> None:
         self._color = value
+
+
+class _LaneDecisionMixin(_EgoColour):
+    """``act("LANE_LEFT" | "IDLE" | "LANE_RIGHT")`` sets the target lane exactly as highway-env's
+    ``ControlledVehicle.act`` does; the IDM vehicle's own ``act`` then steers and accelerates
+    (MOBIL is off: ``enable_lane_change = False``)."""
 
     def act(self, action: dict | str = None):
         if isinstance(action, str) and not self.crashed:
@@ -77,6 +87,21 @@ register_index_safe_type(FastLaneDecisionIDMVehicle)  # act() moves nothing, edi
 register_vector_type(FastLaneDecisionIDMVehicle)
 # act(None) is FastIDMVehicle.act with MOBIL off (enable_lane_change = False)
 register_idm_row_type(FastLaneDecisionIDMVehicle)
+
+
+class IDMMobilEgo(_EgoColour, IDMVehicle):
+    """The reference driver's ego (``rule_idm_mobil``): highway-env's ``IDMVehicle`` unchanged (IDM
+    speed, MOBIL lane changes), drawn in the ego's colour."""
+
+
+class FastIDMMobilEgo(_EgoColour, FastIDMVehicle):
+    """The same on the fast simulation's exact IDM paths (its ``act`` runs scalar: the batched
+    MOBIL decisions take only ``FastIDMVehicle`` itself)."""
+
+
+register_index_safe_type(FastIDMMobilEgo)
+register_vector_type(FastIDMMobilEgo)
+register_idm_row_type(FastIDMMobilEgo)
 
 
 class IDMLongitudinal(gym.Wrapper):
