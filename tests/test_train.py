@@ -11,7 +11,9 @@ from conftest import REPO_ROOT, run_script
 from safelane import trainer
 from safelane.checkpoint import load_agent
 
-PRESETS = ["baseline", "full", "no_adaptive", "no_per", "single_objective"]
+PRESETS = ["baseline", "full", "no_adaptive", "no_per", "single_objective"]  # the paper's agents
+#: every preset in conf/experiment/ (the paper's, smoke, issue #21's candidates)
+ALL_PRESETS = sorted(p.stem for p in (REPO_ROOT / "conf" / "experiment").glob("*.yaml"))
 SMALL = [
     "budget=smoke",
     "replay.capacity=1000",
@@ -38,7 +40,7 @@ def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
     return out
 
 
-@pytest.mark.parametrize("preset", [*PRESETS, "smoke"])
+@pytest.mark.parametrize("preset", ALL_PRESETS)
 def test_every_preset_composes(preset):
     out = run_train(f"experiment={preset}", "--cfg", "job")
     assert out.returncode == 0, out.stderr
@@ -62,6 +64,13 @@ def test_presets_select_the_paper_components(compose_config):
     assert compose_config("experiment=no_adaptive").reward.name == "fixed_thresholds"
     assert compose_config("experiment=no_per").replay.kind == "uniform"
     assert compose_config("experiment=single_objective").reward.name == "single_objective"
+    shielded = compose_config("experiment=shielded")
+    assert (shielded.reward.name, shielded.shield.kind, shielded.env.id) == (
+        "static",
+        "ttc",
+        "highway-v0",
+    )
+    assert compose_config("experiment=shielded_speed").reward.speed_range == [20.0, 25.0]
     default = compose_config()
     assert (default.reward.name, default.replay.kind) == ("adaptive", "prioritized")
 
