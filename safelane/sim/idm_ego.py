@@ -10,7 +10,9 @@ instead of MOBIL.
 :class:`IDMLongitudinal` swaps the ego for such a vehicle after every reset, at the same dynamical
 state, consuming no random numbers, so that the stock and the fast simulation stay bit-identical
 (the fast one uses :class:`FastLaneDecisionIDMVehicle`, built on the exact
-:class:`~safelane.sim.vehicles.FastIDMVehicle`).
+:class:`~safelane.sim.vehicles.FastIDMVehicle`). Both are drawn in highway-env's ego colour, as is
+:class:`IDMMobilEgo`, the ego of the reference driver ``rule_idm_mobil`` (highway-env's IDM +
+MOBIL vehicle, otherwise unchanged).
 """
 
 from __future__ import annotations
