@@ -1,0 +1,3 @@
+- experiment=shielded
+- seed=0
+- progress_bar=false
