@@ -10,6 +10,7 @@ from conftest import REPO_ROOT, run_script
 
 from safelane import trainer
 from safelane.checkpoint import load_agent
+from safelane.env import longitudinal
 
 PRESETS = ["baseline", "full", "no_adaptive", "no_per", "single_objective"]  # the paper's agents
 #: every preset in conf/experiment/ (the paper's, smoke, issue #21's candidates)
@@ -64,15 +65,28 @@ def test_presets_select_the_paper_components(compose_config):
     assert compose_config("experiment=no_adaptive").reward.name == "fixed_thresholds"
     assert compose_config("experiment=no_per").replay.kind == "uniform"
     assert compose_config("experiment=single_objective").reward.name == "single_objective"
-    shielded = compose_config("experiment=shielded")
-    assert (shielded.reward.name, shielded.shield.kind, shielded.env.id) == (
-        "static",
-        "ttc",
-        "highway-v0",
-    )
-    assert compose_config("experiment=shielded_speed").reward.speed_range == [20.0, 25.0]
     default = compose_config()
     assert (default.reward.name, default.replay.kind) == ("adaptive", "prioritized")
+
+
+def test_the_best_agent_candidates_build_on_the_shielded_baseline(compose_config):
+    """Issue #21's presets: the static-reward baseline on highway-v0 with IDM braking and the TTC
+    shield, within the 30-minute training budget's frames."""
+    shielded = compose_config("experiment=shielded")
+    assert (shielded.reward.name, shielded.replay.kind, shielded.shield.kind) == (
+        "static",
+        "uniform",
+        "ttc",
+    )
+    assert (shielded.env.id, longitudinal(shielded.env), shielded.env.num_envs) == (
+        "highway-v0",
+        "idm",
+        10,
+    )
+    assert shielded.budget.total_frames == 150_000
+    speed = compose_config("experiment=shielded_speed")
+    assert (speed.reward.progress_weight, list(speed.reward.speed_range)) == (2.0, [20.0, 25.0])
+    assert speed.shield.kind == "ttc" and speed.budget.total_frames == 150_000
 
 
 def test_train_adaptive_prioritized_logs_and_checkpoints(tmp_path):
