@@ -37,8 +37,9 @@ from highway_env.envs.common.abstract import AbstractEnv  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 from torchrl.data import (  # noqa: E402
+    PrioritizedSampler,
+    RandomSampler,
     ReplayBuffer,
-    TensorDictPrioritizedReplayBuffer,
     TensorDictReplayBuffer,
 )
 from torchrl.data.replay_buffers.scheduler import LinearScheduler  # noqa: E402
@@ -53,7 +54,7 @@ from safelane import metrics as episode_metrics  # noqa: E402
 from safelane.checkpoint import CheckpointManager  # noqa: E402
 from safelane.cli import fail, positive_int  # noqa: E402
 from safelane.logs import EpisodeLog, RunLogs  # noqa: E402
-from safelane.replay import update_priorities  # noqa: E402
+from safelane.replay import write_priorities  # noqa: E402
 from safelane.resume import RunState  # noqa: E402
 from safelane.validation import ConfigError, validate_train_config  # noqa: E402
 
@@ -110,8 +111,10 @@ PATCHES = [
     (ReplayBuffer, "extend", "replay extend"),
     (TensorDictReplayBuffer, "extend", "replay extend"),
     (ReplayBuffer, "sample", "replay sample"),
-    (TensorDictPrioritizedReplayBuffer, "update_tensordict_priority", "priority update"),
-    (trainer, "update_priorities", "priority update"),
+    # the compiled update draws its indices from the sampler itself (trainer.make_update_step)
+    (PrioritizedSampler, "sample", "replay sample"),
+    (RandomSampler, "sample", "replay sample"),
+    (trainer, "write_priorities", "priority update"),
     (DQNLoss, "forward", "loss forward (DQNLoss, double target)"),
     (torch.Tensor, "backward", "backward"),
     (torch.nn.utils, "clip_grad_norm_", "gradient clipping"),
@@ -316,7 +319,9 @@ def print_update_parts(parts, max_grad_norm: float, steps: int) -> None:
         ),
         "optimizer step": lambda state: optimizer.step(),
         "target update": lambda state: parts.target_updater.step(),
-        "priority write": lambda state: update_priorities(buffer, state["sample"]),
+        "priority write": lambda state: write_priorities(
+            buffer, state["sample"]["index"], state["sample"]["td_error"]
+        ),
         "beta schedule": lambda state: parts.beta_schedule and parts.beta_schedule.step(),
     }
     totals = dict.fromkeys(calls, 0.0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from tensordict import TensorDictBase
+import torch
 from torchrl.data import (
     LazyTensorStorage,
     TensorDictPrioritizedReplayBuffer,
@@ -15,7 +15,8 @@ from torchrl.data.replay_buffers.scheduler import LinearScheduler
 
 from safelane.registry import Registry
 
-#: Where the replay priority |TD error| is written before the buffer's priorities are updated.
+#: The buffer's priority key (TorchRL's ``priority_key``): SafeLane writes priorities by index
+#: (:func:`write_priorities`), so no sample carries it.
 PRIORITY_KEY = "td_error_abs"
 
 
@@ -68,8 +69,11 @@ def make_beta_schedule(
     )
 
 
-def update_priorities(buffer: TensorDictReplayBuffer, sample: TensorDictBase) -> None:
-    """Give the sampled transitions their new priority |delta| after an optimisation step.
+def write_priorities(
+    buffer: TensorDictReplayBuffer, index: torch.Tensor, squared_td_error: torch.Tensor
+) -> None:
+    """Give the sampled transitions ``index`` their new priority |delta| after an optimisation
+    step (TorchRL's ``ReplayBuffer.update_priority``; nothing for a uniform buffer).
 
     ``DQNLoss`` writes the *squared* TD error (``td_error``); the sampler stores
     ``(priority + eps) ** alpha``, so passing ``td_error`` as is would make the effective
@@ -77,5 +81,4 @@ def update_priorities(buffer: TensorDictReplayBuffer, sample: TensorDictBase) ->
     """
     if not isinstance(buffer, TensorDictPrioritizedReplayBuffer):
         return
-    sample.set(PRIORITY_KEY, sample.get("td_error").sqrt())
-    buffer.update_tensordict_priority(sample)
+    buffer.update_priority(index, squared_td_error.detach().sqrt().reshape(index.shape))

@@ -67,6 +67,15 @@ def refresh_action_mask(transform: ActionMask, step: TensorDictBase) -> None:
     transform._call(step)
 
 
+def stored_steps(buffer) -> TensorDictBase:
+    """The whole TensorDict a ``LazyTensorStorage``-backed buffer writes into (its capacity's rows,
+    the first ``len(buffer)`` of them written): indexed by a sampler's indices it is what
+    ``buffer.sample()`` returns less the sampler's info, without the slice of the written rows
+    that ``TensorStorage.get`` takes first (whose length would change a compiled graph's guards
+    at every write)."""
+    return buffer.storage._storage
+
+
 class HighwaySerialEnv(SerialEnv):
     """A ``SerialEnv`` of highway envs whose simulations run as one array program.
 

@@ -51,10 +51,11 @@ from safelane.replay import (
     make_beta_schedule,
     make_replay_buffer,
     stored_keys,
-    update_priorities,
+    write_priorities,
 )
 from safelane.resume import Counters, RunState, checkpoint_to_resume, seed_everything
 from safelane.rollout import greedy_episodes
+from safelane.torchrl_access import stored_steps
 from safelane.validation import ConfigError
 
 
@@ -105,6 +106,11 @@ class StopRequests:
             signal.signal(signum, handler)
 
 
+#: One update as :func:`learn` runs it: the loss, the gradient norm before clipping, and the
+#: sampled indices with their squared TD errors (``DQNLoss``'s ``td_error``: the new priorities).
+Update = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+
+
 @dataclass
 class Parts:
     """The components of one training run."""
@@ -122,7 +128,7 @@ class Parts:
     replay_buffer: ReplayBuffer  # TensorDict(Prioritized)ReplayBuffer
     stored_keys: list | None  # the keys of a collected step the buffer keeps (None: all)
     beta_schedule: LinearScheduler | None  # prioritized replay's beta annealing
-    update_step: Callable[[TensorDictBase], tuple[torch.Tensor, torch.Tensor]]  # loss, grad norm
+    update_step: Callable[[], Update]  # samples a batch and updates on it
 
 
 #: The most sub-envs the greedy evaluation's env batches (its memory grows with them).
@@ -184,6 +190,8 @@ def make_parts(cfg: DictConfig) -> Parts:
             loss_module,
             optimizer,
             target_updater,
+            replay_buffer,
+            int(cfg.agent.batch_size),
             float(cfg.agent.max_grad_norm),
             compiled=compiles(cfg.agent.compile, num_updates),
         ),
@@ -223,48 +231,59 @@ def make_update_step(
     loss_module: DQNLoss,
     optimizer: torch.optim.Optimizer,
     target_updater: TargetNetUpdater,
+    replay_buffer: ReplayBuffer,
+    batch_size: int,
     max_grad_norm: float,
     compiled: bool = False,
-) -> Callable[[TensorDictBase], tuple[torch.Tensor, torch.Tensor]]:
-    """One update on a replayed batch: the gradient step, then the target update; returns the
-    loss and the gradient norm before clipping.
+) -> Callable[[], Update]:
+    """One update: a batch sampled from ``replay_buffer``, the gradient step, then the target
+    update (:data:`Update`; :func:`learn` writes the priorities).
 
-    Eager (the default): a non-finite loss or gradient is never applied (:func:`learn` raises).
-    ``compiled``: the same calls without data-dependent branches, traced by ``torch.compile`` into
-    one program (TorchRL's ``DQNLoss``, ``clip_grad_norm_``, Adam and the target updater all
-    inside); a non-finite step is applied, and :func:`learn` raises right after it, before
-    anything is written. The same maths; the floats differ from eager in the last bits (fused
-    kernels), and each process compiles afresh, so a resumed run matches an uninterrupted
-    compiled one.
+    Eager (the default): ``replay_buffer.sample()``, and a non-finite loss or gradient is never
+    applied (:func:`learn` raises). ``compiled``: the buffer's own sampler draws the indices (the
+    same draws ``sample()`` makes) and the rest is traced by ``torch.compile`` into one program:
+    the stored rows gathered (:func:`~safelane.torchrl_access.stored_steps`; outside the program
+    ``sample()``'s TensorDict plumbing cost as much as the sampler), TorchRL's ``DQNLoss``,
+    ``clip_grad_norm_``, Adam and the target updater; a non-finite step is applied, and
+    :func:`learn` raises right after it, before anything is written. The same maths; the floats
+    differ from eager in the last bits (fused kernels), and each process compiles afresh, so a
+    resumed run matches an uninterrupted compiled one.
     """
     if not compiled:
 
-        def eager_step(sample: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        def eager_step() -> Update:
+            sample = replay_buffer.sample()
             loss, grad_norm = optimisation_step(loss_module, optimizer, sample, max_grad_norm)
             if torch.isfinite(loss) and torch.isfinite(grad_norm):
                 target_updater.step()
-            return loss, grad_norm
+            return loss, grad_norm, sample.get("index"), sample.get("td_error")
 
         return eager_step
 
-    def step(sample: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    def step(stored: TensorDictBase, index: torch.Tensor, info: dict[str, torch.Tensor]):
+        sample = stored[index]
+        for key, value in info.items():  # prioritized replay's importance weights
+            sample.set(key, value)
         loss = loss_module(sample)["loss"]
         optimizer.zero_grad()
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(loss_module.parameters(), max_grad_norm)
         optimizer.step()
         target_updater.step()
-        return loss.detach(), grad_norm
+        return loss.detach(), grad_norm, sample.get("td_error").detach()
 
     compiled_step = torch.compile(step, options={"guard_filter_fn": _without_memo_guards})
     for name in COMPILE_NOTES_LOGGERS:  # notes of no use to a user (no CUDA on a CPU machine...)
         logging.getLogger(name).setLevel(logging.ERROR)
+    sampler, storage = replay_buffer.sampler, replay_buffer.storage
 
-    def quiet_step(sample: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+    def quiet_step() -> Update:
+        index, info = sampler.sample(storage, batch_size)
         with warnings.catch_warnings():  # tensordict's notes while torch.compile traces
             warnings.filterwarnings("ignore", category=UserWarning, module="tensordict")
             warnings.filterwarnings("ignore", category=FutureWarning, module="tensordict")
-            return compiled_step(sample)
+            loss, grad_norm, td_error = compiled_step(stored_steps(replay_buffer), index, info)
+        return loss, grad_norm, index, td_error
 
     return quiet_step
 
@@ -316,17 +335,17 @@ def learn(parts: Parts, num_updates: int, frames: int) -> dict[str, float]:
     Raises :class:`NonFiniteError` before a non-finite step would be applied.
     """
     for _ in range(num_updates):
-        sample = parts.replay_buffer.sample()
-        loss, grad_norm = parts.update_step(sample)
-        if not torch.isfinite(loss):
-            raise NonFiniteError(f"non-finite loss ({loss.item()}) at frame {frames}")
-        if not torch.isfinite(grad_norm):
+        loss, grad_norm, index, td_error = parts.update_step()
+        if not torch.isfinite(loss + grad_norm):  # one check on the common path
+            if not torch.isfinite(loss):
+                raise NonFiniteError(f"non-finite loss ({loss.item()}) at frame {frames}")
             raise NonFiniteError(f"non-finite gradient at frame {frames}")
-        update_priorities(parts.replay_buffer, sample)
+        write_priorities(parts.replay_buffer, index, td_error)
         if parts.beta_schedule is not None:
             parts.beta_schedule.step()
+    last_batch = parts.replay_buffer[index].select(*parts.actor.in_keys)
     with torch.no_grad():
-        q_values = parts.actor(sample.select(*parts.actor.in_keys))["chosen_action_value"]
+        q_values = parts.actor(last_batch)["chosen_action_value"]
     if not torch.isfinite(q_values).all():
         raise NonFiniteError(f"non-finite Q-values at frame {frames}")
     return {

@@ -7,7 +7,7 @@ from tensordict import TensorDict
 from torchrl.data import OneHot
 
 from safelane.agent import make_actor, make_exploration, make_loss, make_target_updater
-from safelane.replay import PRIORITY_KEY, make_replay_buffer, update_priorities
+from safelane.replay import make_replay_buffer, write_priorities
 from safelane.trainer import optimisation_step
 
 SPEC = OneHot(3)
@@ -145,10 +145,9 @@ def test_priorities_store_abs_td_error_to_the_configured_alpha():
     rb.extend(transitions(4))
     sample = rb.sample()
     sample.set("td_error", torch.full((4, 1), 4.0))  # squared TD error, as DQNLoss writes it
-    update_priorities(rb, sample)
+    write_priorities(rb, sample["index"], sample["td_error"])
     stored = torch.as_tensor(rb.sampler._sum_tree[sample["index"][0].item()])
     assert stored.item() == pytest.approx((2.0 + 1e-6) ** 0.6, rel=1e-5)  # |delta|^alpha
-    assert PRIORITY_KEY in sample.keys()  # noqa: SIM118
 
 
 def test_per_priorities_change_and_high_td_error_is_sampled_more():
@@ -165,7 +164,7 @@ def test_per_priorities_change_and_high_td_error_is_sampled_more():
     for _ in range(40):
         sample = rb.sample()
         optimisation_step(loss, optimizer, sample, max_grad_norm=10.0)
-        update_priorities(rb, sample)
+        write_priorities(rb, sample["index"], sample["td_error"])
     tree_after = torch.tensor([rb.sampler._sum_tree[i] for i in range(64)])
     assert not torch.equal(tree_before, tree_after)
     draws = torch.cat([rb.sample()["index"] for _ in range(100)])
@@ -182,7 +181,7 @@ def test_importance_weights_reach_the_loss():
     rb.extend(transitions(32, reward=reward))
     first = rb.sample()
     loss(first)
-    update_priorities(rb, first)
+    write_priorities(rb, first["index"], first["td_error"])
     sample = rb.sample()
     weights = sample["priority_weight"]
     assert not torch.allclose(weights, weights[0].expand_as(weights))  # non-uniform IS weights
@@ -198,7 +197,7 @@ def test_uniform_buffer_has_no_priorities():
     rb.extend(transitions(16))
     sample = rb.sample()
     assert "priority_weight" not in sample.keys()  # noqa: SIM118
-    update_priorities(rb, sample)  # a no-op
+    write_priorities(rb, sample["index"], torch.ones(8))  # a no-op
 
 
 def test_unknown_kinds_are_rejected_from_the_registries(compose_config):

@@ -3,6 +3,7 @@
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 import tensordict.utils as tensordict_utils
 import torch
@@ -232,6 +233,40 @@ def test_greedy_evaluation_batched_gives_the_single_env_metrics(compose_config):
 @pytest.mark.skipif(
     not trainer.has_cpp_compiler(), reason="torch.compile needs a C++ compiler on a CPU"
 )
+@pytest.mark.parametrize("replay", ["prioritized", "uniform"])
+def test_the_compiled_update_replays_the_batches_the_eager_one_samples(compose_config, replay):
+    """The compiled step draws its indices from the buffer's sampler and gathers the rows
+    inside the compiled program: the same batches as ``replay_buffer.sample()`` (indices and
+    importance weights), the same priorities written, the same weights up to float rounding."""
+    runs = {}
+    for compiled in (False, True):
+        cfg = compose_config("experiment=smoke", f"replay={replay}", f"agent.compile={compiled}")
+        torch.manual_seed(0)
+        parts = trainer.make_parts(cfg)
+        torch.manual_seed(1)
+        parts.replay_buffer.extend(parts.env.rollout(60, break_when_any_done=False))
+        seen = []
+        np.random.seed(
+            2
+        )  # PER's sampler draws from numpy's global stream, the uniform from torch's
+        torch.manual_seed(2)
+        for _ in range(12):
+            loss, grad_norm, index, td_error = parts.update_step()
+            trainer.write_priorities(parts.replay_buffer, index, td_error)
+            seen.append((index.clone(), loss.item(), td_error.reshape(-1).clone()))
+        runs[compiled] = (seen, [p.detach().clone() for p in parts.loss_module.parameters()])
+    (eager, eager_params), (compiled, compiled_params) = runs[False], runs[True]
+    for (i_e, loss_e, td_e), (i_c, loss_c, td_c) in zip(eager, compiled, strict=True):
+        assert torch.equal(i_e, i_c)  # the same draws, so the same priorities were consulted
+        assert loss_c == pytest.approx(loss_e, rel=1e-4)
+        torch.testing.assert_close(td_c, td_e, rtol=1e-4, atol=1e-6)
+    for p_e, p_c in zip(eager_params, compiled_params, strict=True):
+        torch.testing.assert_close(p_c, p_e, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.skipif(
+    not trainer.has_cpp_compiler(), reason="torch.compile needs a C++ compiler on a CPU"
+)
 def test_the_compiled_update_does_not_recompile_when_tensordict_meets_a_new_type(compose_config):
     """Dynamo guards on the size of tensordict's tensorclass memo, which grows with every new
     type a TensorDict meets (an evaluation, a checkpoint): the compiled step drops that guard,
@@ -242,7 +277,7 @@ def test_the_compiled_update_does_not_recompile_when_tensordict_meets_a_new_type
     cfg = compose_config("experiment=smoke", "agent.compile=true")
     parts = trainer.make_parts(cfg)
     parts.replay_buffer.extend(parts.env.rollout(40, break_when_any_done=False))
-    parts.update_step(parts.replay_buffer.sample())  # compiles
+    parts.update_step()  # compiles
     compiled_frames = counters["frames"]["total"]
     assert compiled_frames > 0
 
@@ -251,6 +286,6 @@ def test_the_compiled_update_does_not_recompile_when_tensordict_meets_a_new_type
 
     memo = len(tensordict_utils._TENSORCLASS_MEMO)
     assert not is_tensorclass(NewType) and len(tensordict_utils._TENSORCLASS_MEMO) == memo + 1
-    loss, grad_norm = parts.update_step(parts.replay_buffer.sample())
+    loss, grad_norm, _, _ = parts.update_step()
     assert torch.isfinite(loss) and torch.isfinite(grad_norm)
     assert counters["frames"]["total"] == compiled_frames  # no frame compiled again
