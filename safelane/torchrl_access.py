@@ -7,6 +7,7 @@ place to mend (the resume-after-SIGKILL test fails loudly first).
 from __future__ import annotations
 
 from tensordict import TensorDictBase
+from torchrl.data import TensorStorage
 from torchrl.envs import ActionMask, EnvBase, SerialEnv, TransformedEnv
 
 from safelane.sim import simulate_together
@@ -74,6 +75,19 @@ def stored_steps(buffer) -> TensorDictBase:
     that ``TensorStorage.get`` takes first (whose length would change a compiled graph's guards
     at every write)."""
     return buffer.storage._storage
+
+
+def samples_stored_rows(buffer) -> bool:
+    """Whether ``buffer.sample()`` is the sampler's indices into :func:`stored_steps` and the
+    sampler's info, nothing else: a ``TensorStorage`` of one dimension, no transform, no
+    prefetch, no sample unit (what ``make_update_step``'s compiled path reproduces)."""
+    return (
+        isinstance(buffer.storage, TensorStorage)
+        and buffer.storage.ndim == 1
+        and len(buffer._transform) == 0
+        and not buffer._prefetch
+        and getattr(buffer, "_sample_unit", None) is None
+    )
 
 
 class HighwaySerialEnv(SerialEnv):

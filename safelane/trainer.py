@@ -55,7 +55,7 @@ from safelane.replay import (
 )
 from safelane.resume import Counters, RunState, checkpoint_to_resume, seed_everything
 from safelane.rollout import greedy_episodes
-from safelane.torchrl_access import stored_steps
+from safelane.torchrl_access import samples_stored_rows, stored_steps
 from safelane.validation import ConfigError
 
 
@@ -272,6 +272,11 @@ def make_update_step(
         target_updater.step()
         return loss.detach(), grad_norm, sample.get("td_error").detach()
 
+    if not samples_stored_rows(replay_buffer):
+        raise ValueError(
+            "agent.compile: the compiled update samples a replay buffer's stored rows itself; this "
+            "buffer has a transform, prefetch, a sample unit or a multi-dimensional storage"
+        )
     compiled_step = torch.compile(step, options={"guard_filter_fn": _without_memo_guards})
     for name in COMPILE_NOTES_LOGGERS:  # notes of no use to a user (no CUDA on a CPU machine...)
         logging.getLogger(name).setLevel(logging.ERROR)
@@ -336,14 +341,14 @@ def learn(parts: Parts, num_updates: int, frames: int) -> dict[str, float]:
     """
     for _ in range(num_updates):
         loss, grad_norm, index, td_error = parts.update_step()
-        if not torch.isfinite(loss + grad_norm):  # one check on the common path
+        if not torch.isfinite(torch.stack((loss, grad_norm))).all():  # one check, common path
             if not torch.isfinite(loss):
                 raise NonFiniteError(f"non-finite loss ({loss.item()}) at frame {frames}")
             raise NonFiniteError(f"non-finite gradient at frame {frames}")
         write_priorities(parts.replay_buffer, index, td_error)
         if parts.beta_schedule is not None:
             parts.beta_schedule.step()
-    last_batch = parts.replay_buffer[index].select(*parts.actor.in_keys)
+    last_batch = stored_steps(parts.replay_buffer).select(*parts.actor.in_keys)[index]
     with torch.no_grad():
         q_values = parts.actor(last_batch)["chosen_action_value"]
     if not torch.isfinite(q_values).all():

@@ -8,6 +8,7 @@ import pytest
 import tensordict.utils as tensordict_utils
 import torch
 from conftest import REPO_ROOT, run_script
+from torchrl.envs.transforms import ExcludeTransform
 
 from safelane import trainer
 from safelane.checkpoint import load_agent
@@ -246,9 +247,8 @@ def test_the_compiled_update_replays_the_batches_the_eager_one_samples(compose_c
         torch.manual_seed(1)
         parts.replay_buffer.extend(parts.env.rollout(60, break_when_any_done=False))
         seen = []
-        np.random.seed(
-            2
-        )  # PER's sampler draws from numpy's global stream, the uniform from torch's
+        # PER's sampler draws from numpy's global stream, the uniform one from torch's
+        np.random.seed(2)
         torch.manual_seed(2)
         for _ in range(12):
             loss, grad_norm, index, td_error = parts.update_step()
@@ -262,6 +262,23 @@ def test_the_compiled_update_replays_the_batches_the_eager_one_samples(compose_c
         torch.testing.assert_close(td_c, td_e, rtol=1e-4, atol=1e-6)
     for p_e, p_c in zip(eager_params, compiled_params, strict=True):
         torch.testing.assert_close(p_c, p_e, rtol=1e-4, atol=1e-5)
+
+
+def test_the_compiled_update_refuses_a_buffer_whose_sample_it_cannot_reproduce(compose_config):
+    """The compiled step gathers the stored rows itself: a buffer whose ``sample()`` does more
+    (here a transform) is refused in one line instead of being sampled without it."""
+    parts = trainer.make_parts(compose_config("experiment=smoke"))
+    parts.replay_buffer.append_transform(ExcludeTransform(("next", "reward")))
+    with pytest.raises(ValueError, match="transform"):
+        trainer.make_update_step(
+            parts.loss_module,
+            parts.optimizer,
+            parts.target_updater,
+            parts.replay_buffer,
+            8,
+            10.0,
+            compiled=True,
+        )
 
 
 @pytest.mark.skipif(
