@@ -281,6 +281,26 @@ def test_reset_sequence_identical():
         assert_same_state(stock, fast, f"after reset({seed})")
 
 
+def test_construction_builds_no_scene_and_the_first_seeded_reset_is_stock():
+    """The fast env skips the unseeded reset that ``AbstractEnv.__init__`` ends with (its scene
+    is never used): nothing is on the road until the first reset, which matches stock's."""
+    fast = make_highway("highway-v0", {"duration": 5})
+    assert fast.unwrapped.road is None and fast.unwrapped.vehicle is None
+    with pytest.raises(gym.error.ResetNeeded):
+        fast.step(1)
+    stock = make_highway("highway-v0", {"duration": 5}, fast_sim=False)
+    assert stock.unwrapped.road is not None  # stock builds one, and the seeded reset replaces it
+    obs_s, info_s = stock.reset(seed=7)
+    obs_f, info_f = fast.reset(seed=7)
+    assert obs_s.tobytes() == obs_f.tobytes()
+    assert info_s.keys() == info_f.keys()
+    for _ in range(3):
+        out_s, out_f = stock.step(2), fast.step(2)
+        assert out_s[0].tobytes() == out_f[0].tobytes()
+        assert out_s[1:4] == out_f[1:4]
+    assert_same_state(stock, fast, "after the first seeded reset")
+
+
 # --------------------------------------------------------------------------- isolation / API
 
 

@@ -63,6 +63,21 @@ def fast_sim_exact() -> bool:
 class _FastSimMixin:
     """Swap the classes of the road, vehicles and observation built by the stock environment."""
 
+    def __init__(self, config: dict | None = None, render_mode: str | None = None) -> None:
+        # AbstractEnv.__init__ ends with an unseeded reset() whose scene no use keeps: gymnasium
+        # resets before the first step, and a seeded reset draws its scene afresh. Building it
+        # (50 vehicles' create_random on highway-v0) was a third of an evaluation's resets.
+        self._sl_constructing = True
+        try:
+            super().__init__(config, render_mode)
+        finally:
+            del self._sl_constructing
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if self.__dict__.get("_sl_constructing"):
+            return None  # no scene until the first reset (a step before it raises, as stock)
+        return super().reset(seed=seed, options=options)
+
     def _create_road(self) -> None:
         super()._create_road()
         road = self.road
