@@ -26,9 +26,10 @@ include_rule_based: true  # also evaluate the rule-based baselines of eval.rule_
 workers: auto             # evaluate this many agents at a time, one process and core each (the
                           # episodes are the same); auto: one per CPU core when every agent has
                           # >= 50 episodes (a worker's start-up costs ~6 s), else 1
-batch_envs: 32            # run up to this many episodes of a scenario or grid cell at once, as a
-                          # batched env whose roads step as one array program (the rows are the
-                          # same; 1: one episode at a time)
+batch_envs: 32            # run up to this many episodes at once, as a batched env whose roads step
+                          # as one array program; cells whose envs differ only in their traffic (a
+                          # grid column's densities) share batches (the rows are the same; 1: one
+                          # episode at a time)
 video: 0                  # record the first N headline-scenario episodes of each agent as MP4
                           # (videos/ in the output; needs pip install -e ".[video]")
 

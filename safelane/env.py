@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import functools
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # headless pygame, before highway-env imports it
@@ -43,6 +43,10 @@ TRAFFIC_KEYS = (
     "policy_frequency",
     "simulation_frequency",
 )
+#: The env keys in which the simulations of one batched env may differ (``make_env``'s
+#: ``sub_env_cfgs``): they set only the traffic highway-env creates at a reset, not the specs, the
+#: transforms (which read ``lanes_count``) or a step's timing.
+SUB_ENV_KEYS = ("vehicles_count", "vehicles_density")
 #: ``env.actions`` -> highway-env's action config. ``lateral``: the paper's 3 actions (0 = change to
 #: the left lane, 1 = keep lane, 2 = change to the right lane; the speed as ``env.longitudinal``
 #: says). ``meta``: highway-env's 5 meta-actions (the lateral ones, then faster, slower).
@@ -198,6 +202,23 @@ def observation_shape(env: EnvBase) -> tuple[int, ...]:
     return tuple(env.observation_spec[OBSERVATION].shape[-2:])
 
 
+def check_sub_env_cfgs(env_cfg: Mapping[str, Any], sub_env_cfgs: Sequence[Mapping[str, Any]]):
+    """``make_env``'s ``sub_env_cfgs`` may differ from its ``env_cfg`` in :data:`SUB_ENV_KEYS` only."""
+    if not sub_env_cfgs:
+        raise ValueError("sub_env_cfgs is empty: a batched env needs at least one simulation")
+    for i, cfg in enumerate(sub_env_cfgs):
+        differing = sorted(
+            k
+            for k in set(env_cfg) | set(cfg)
+            if k not in SUB_ENV_KEYS and (k not in cfg or k not in env_cfg or cfg[k] != env_cfg[k])
+        )
+        if differing:
+            raise ValueError(
+                f"sub_env_cfgs[{i}] differs from env_cfg in {differing}: the simulations of one "
+                f"batched env may differ only in {list(SUB_ENV_KEYS)}"
+            )
+
+
 def make_env(
     env_cfg: Mapping[str, Any],
     reward_cfg: Mapping[str, Any],
@@ -206,6 +227,7 @@ def make_env(
     device: str = "cpu",
     shield_cfg: Mapping[str, Any] | None = None,
     num_envs: int = 1,
+    sub_env_cfgs: Sequence[Mapping[str, Any]] | None = None,
 ) -> TransformedEnv:
     """SafeLane's env: ``TransformedEnv(GymEnv(highway-env), features + reward + statistics +
     [shield +] observation)``.
@@ -213,13 +235,26 @@ def make_env(
     ``num_envs > 1``: a :class:`HighwaySerialEnv` of that many simulations stepped in this process
     as one array program, batch ``[num_envs]``, the transforms running once per batched step
     (training's ``env.num_envs``).
+
+    ``sub_env_cfgs``: one env config per simulation instead (``num_envs`` is their number), each
+    differing from ``env_cfg`` in :data:`SUB_ENV_KEYS` at most (the evaluation runs grid cells of
+    several densities as one batch); ``ValueError`` names any other key that differs.
     """
     transforms = make_transforms(env_cfg, reward_cfg, metrics_cfg, shield_cfg)
+    if sub_env_cfgs is not None:
+        check_sub_env_cfgs(env_cfg, sub_env_cfgs)
+        num_envs = len(sub_env_cfgs)
     if num_envs == 1:
-        base = make_base_env(env_cfg, device)
-    else:
+        base = make_base_env(env_cfg if sub_env_cfgs is None else sub_env_cfgs[0], device)
+    elif sub_env_cfgs is None:
         base = HighwaySerialEnv(
             int(num_envs), functools.partial(make_base_env, dict(env_cfg), device)
+        )
+    else:  # one factory, per-simulation kwargs: TorchRL builds the specs once (identical)
+        base = HighwaySerialEnv(
+            num_envs,
+            functools.partial(make_base_env, device=device),
+            create_env_kwargs=[{"env_cfg": dict(cfg)} for cfg in sub_env_cfgs],
         )
     env = TransformedEnv(base, transforms)
     if seed is not None:

@@ -92,6 +92,50 @@ def test_parallel_rollout_reward_is_sum_of_terms_and_crashes_are_penalised(compo
     assert not torch.allclose(step["env_reward"], step["reward"])
 
 
+def test_a_batched_env_of_different_traffic_steps_each_simulation_as_its_own_env(compose_config):
+    """``make_env(sub_env_cfgs=...)``: one simulation per config, in order, each with its own
+    traffic (the evaluation batches grid cells of several densities), each stepping as an env of
+    its config alone; a config that differs in more than the traffic is refused."""
+    from safelane.torchrl_access import gym_envs, sub_envs
+
+    cfg = _plain(compose_config("env=highway_fast", "env.duration=6", "env.longitudinal=fixed"))
+    traffic = [(0.5, 5), (2.0, 30)]
+    cfgs = [dict(cfg["env"], vehicles_density=d, vehicles_count=n) for d, n in traffic]
+    reward, metrics = cfg["reward"], cfg["metrics"]
+    action = torch.zeros(3, dtype=torch.int64)
+    action[KEEP_LANE] = 1
+
+    def keep_lane(td):
+        return td.set("action", action.expand(*td.batch_size, 3).clone())
+
+    batched = make_env(cfg["env"], reward, metrics, sub_env_cfgs=cfgs)
+    try:
+        for sub, seed in zip(sub_envs(batched), (7, 8), strict=True):
+            sub.set_seed(seed)
+        together = batched.rollout(6, keep_lane, break_when_any_done=False)
+        counts = [len(g.unwrapped.road.vehicles) for g in gym_envs(batched)]
+    finally:
+        batched.close()
+    assert together.batch_size[0] == 2
+    assert counts[0] < counts[1]  # each simulation made its own traffic
+    for i, (sub_cfg, seed) in enumerate(zip(cfgs, (7, 8), strict=True)):
+        alone = make_env(sub_cfg, reward, metrics, seed=seed)
+        try:
+            single = alone.rollout(6, keep_lane, break_when_any_done=False)
+        finally:
+            alone.close()
+        for key in ("observation", "reward", "env_reward", "crashed"):
+            torch.testing.assert_close(
+                together["next", key][i], single["next", key], rtol=0, atol=0
+            )
+    with pytest.raises(
+        ValueError, match=r"sub_env_cfgs\[1\] differs from env_cfg in \['lanes_count'\]"
+    ):
+        make_env(
+            cfg["env"], reward, metrics, sub_env_cfgs=[cfg["env"], dict(cfg["env"], lanes_count=4)]
+        )
+
+
 def test_transforms_over_a_parallel_env_keep_per_env_state_across_partial_resets(compose_config):
     """The transforms outside ``ParallelEnv``: the collector resets only the envs that are done."""
     from torchrl.collectors import Collector

@@ -320,14 +320,17 @@ def test_same_checkpoint_twice_gives_identical_numbers(sweep, sweep_evaluation, 
 
 
 def test_batched_episodes_give_the_same_rows(sweep, tmp_path):
-    """A cell's episodes run together as a batched env (``batch_envs``) give the rows of one
-    episode at a time: the trained agent, every rule baseline, shielded ones included."""
+    """Episodes run together as a batched env (``batch_envs``) give the rows of one episode at a
+    time, in the same order: the trained agent, every rule baseline, shielded ones included. With
+    batches of 3, one batch holds the two density cells' episodes (3 of the 4: simulations of
+    different traffic in one batched env) and another the rest with the next cell's."""
     runs = []
-    for batch in (1, 2):
+    for batch in (1, 3):
         out = run_script(
             "evaluate.py",
             f"checkpoint={checkpoint_of(sweep)}",
             "eval=smoke",
+            "eval.densities=[0.5,1.5]",
             "shield@rule_shield=ttc",
             f"batch_envs={batch}",
             f"hydra.run.dir={tmp_path / str(batch)}",
@@ -335,7 +338,8 @@ def test_batched_episodes_give_the_same_rows(sweep, tmp_path):
         assert out.returncode == 0, out.stderr
         runs.append(pd.read_csv(tmp_path / str(batch) / "episodes.csv"))
     one_at_a_time, batched = runs
-    assert len(one_at_a_time) == 6 * 6  # the agent, 3 rule baselines, 2 shielded ones
+    assert len(one_at_a_time) == 6 * 8  # the agent, 3 rule baselines, 2 shielded ones
+    assert one_at_a_time.groupby("scenario")["vehicles"].nunique()["grid"] == 2  # two traffics
     pd.testing.assert_frame_equal(one_at_a_time, batched)
 
 

@@ -8,6 +8,7 @@ training seeds. Every agent (and the rule-based baselines) meets the same seeds 
 from __future__ import annotations
 
 import copy
+import json
 import math
 import os
 import re
@@ -22,7 +23,13 @@ from joblib import Parallel, delayed
 
 from safelane import metrics as episode
 from safelane.checkpoint import AgentFile, CheckpointManager, load_agent
-from safelane.env import action_mask_key, make_env, observation_shape, step_duration
+from safelane.env import (
+    SUB_ENV_KEYS,
+    action_mask_key,
+    make_env,
+    observation_shape,
+    step_duration,
+)
 from safelane.evaluation.config import (
     GRID,
     EvaluationError,
@@ -350,21 +357,56 @@ def make_cell_env(
     metrics_cfg,
     video: tuple[Path, int, str] | None,
     num_envs: int = 1,
+    sub_env_cfgs: Sequence[Mapping[str, Any]] | None = None,
 ):
-    """The agent's env for one cell, batching ``num_envs`` simulations;
-    ``video=(folder, episodes, prefix)`` records the first ``episodes`` episodes
-    (:mod:`~.video`; one simulation)."""
+    """The agent's env for one cell, batching ``num_envs`` simulations (or one per
+    ``sub_env_cfgs`` entry: cells that differ only in their traffic, ``make_env``'s
+    :data:`~safelane.env.SUB_ENV_KEYS`); ``video=(folder, episodes, prefix)`` records the first
+    ``episodes`` episodes (:mod:`~.video`; one simulation)."""
     shield = agent.config.get("shield")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # gymnasium's env-checker chatter
         if video is None:
             return make_env(
-                env_cfg, agent.config["reward"], metrics_cfg, shield_cfg=shield, num_envs=num_envs
+                env_cfg,
+                agent.config["reward"],
+                metrics_cfg,
+                shield_cfg=shield,
+                num_envs=num_envs,
+                sub_env_cfgs=sub_env_cfgs,
             )
         folder, episodes, prefix = video
         return make_video_env(
             env_cfg, agent.config["reward"], metrics_cfg, folder, episodes, prefix, shield
         )
+
+
+def batch_key(env_cfg: Mapping[str, Any]) -> str:
+    """Cells whose env configs have the same key run their episodes in the same batches: they
+    differ only in :data:`~safelane.env.SUB_ENV_KEYS` (a grid column's densities, and a scenario
+    whose other keys equal the training env's)."""
+    return json.dumps(
+        {k: v for k, v in env_cfg.items() if k not in SUB_ENV_KEYS}, sort_keys=True, default=str
+    )
+
+
+def run_batch(agent: Agent, env_cfgs, seeds, metrics_cfg, grid, table, video=None) -> list:
+    """The metrics of one episode per seed: with one config, on one env, one after the other
+    (recording with ``video``); with one config per seed, on one batched env of one simulation
+    per episode, seed ``i`` on ``env_cfgs[i]`` (the same metrics either way)."""
+    env_cfg = env_cfgs[0]
+    if len(env_cfgs) == 1:
+        env = make_cell_env(agent, env_cfg, metrics_cfg, video)
+    else:
+        env = make_cell_env(agent, env_cfg, metrics_cfg, None, sub_env_cfgs=env_cfgs)
+    try:
+        policy = build_policy(agent, env)
+        return run_episodes(
+            env, policy, list(seeds), int(grid["max_steps"]), table, step_duration(env_cfg)
+        )
+    finally:
+        if not env.is_closed:  # a batched env that never started is closed already
+            env.close()  # RecordVideo writes the last video on close
 
 
 def evaluate_agents(
@@ -439,56 +481,67 @@ def evaluate_agent(cfg: Mapping[str, Any], agent: Agent, video_dir: Path | None)
     features = dict(grid.get("features") or {})
     overrides = grid.get("env_overrides") or {}
     videos = int(cfg.get("video") or 0) if video_dir is not None else 0
-    rows = []
     cells = scenario_cells(grid) + grid_cells(grid, agent.config["env"])
-    for cell in cells:
+    batch = int(cfg.get("batch_envs") or 1)
+    plans, results = [], {}  # results: (cell index, seed) -> metrics
+    pending: dict[str, list[tuple[int, int]]] = {}  # batch key -> [(cell index, seed)]
+    for index, cell in enumerate(cells):
         env_cfg = cell_env_config(agent.config["env"], cell, overrides, features)
         seeds = evaluation_seeds(
             grid, episodes_in(grid, None if cell.scenario == GRID else cell.scenario)
         )
         recorded = videos if cell.scenario == grid.get("headline") else 0
         folder = None if not recorded else Path(video_dir) / agent.slug
-        video = None if not recorded else (folder, recorded, cell.scenario)
-        # the cell's episodes batch_envs at a time, as that many envs (one env with a video)
-        batch = 1 if video is not None else int(cfg.get("batch_envs") or 1)
-        chunks = (
-            [seeds] if batch == 1 else [seeds[i : i + batch] for i in range(0, len(seeds), batch)]
-        )
-        cell_rows = []
-        for chunk in chunks:
-            num_envs = 1 if batch == 1 else len(chunk)
-            env = make_cell_env(agent, env_cfg, metrics_cfg, video, num_envs=num_envs)
-            try:
-                policy = build_policy(agent, env)
-                episodes = run_episodes(
-                    env, policy, chunk, int(grid["max_steps"]), table, step_duration(env_cfg)
-                )
-            finally:
-                if not env.is_closed:  # a batched env that never started is closed already
-                    env.close()  # RecordVideo writes the last video on close
-            for seed, metrics in zip(chunk, episodes, strict=True):
-                if agent.rule is not None or agent.peer is not None:
-                    metrics[episode.SHAPED_RETURN] = math.nan  # no SafeLane reward of its own
-                cell_rows.append(
-                    {
-                        "group": agent.group,
-                        "training_seed": agent.training_seed,
-                        "checkpoint": "" if agent.checkpoint is None else str(agent.checkpoint),
-                        "scenario": cell.scenario,
-                        "env_id": env_cfg["id"],
-                        "density": cell.density,
-                        "vehicles": cell.vehicles,
-                        "lanes": cell.lanes,
-                        "eval_seed": seed,
-                        **metrics,
-                    }
-                )
-        for i, row in enumerate(cell_rows):
-            row["video"] = ""
+        plans.append((cell, env_cfg, seeds, recorded, folder))
+        if recorded:  # one env, recording
+            episodes = run_batch(
+                agent, [env_cfg], seeds, metrics_cfg, grid, table, (folder, recorded, cell.scenario)
+            )
+            results.update(zip([(index, s) for s in seeds], episodes, strict=True))
+        elif batch == 1:  # one env per cell, its episodes one after the other
+            episodes = run_batch(agent, [env_cfg], seeds, metrics_cfg, grid, table)
+            results.update(zip([(index, s) for s in seeds], episodes, strict=True))
+        else:
+            pending.setdefault(batch_key(env_cfg), []).extend((index, s) for s in seeds)
+    # batch_envs episodes at a time, as one batched env, across the cells that differ only in
+    # their traffic (a grid column's densities): fewer, fuller batches than one per cell
+    for jobs in pending.values():
+        for start in range(0, len(jobs), batch):
+            chunk = jobs[start : start + batch]
+            episodes = run_batch(
+                agent,
+                [plans[i][1] for i, _ in chunk],
+                [s for _, s in chunk],
+                metrics_cfg,
+                grid,
+                table,
+            )
+            results.update(zip(chunk, episodes, strict=True))
+    rows = []
+    for index, (cell, env_cfg, seeds, recorded, folder) in enumerate(plans):
+        for i, seed in enumerate(seeds):
+            metrics = results[index, seed]
+            if agent.rule is not None or agent.peer is not None:
+                metrics[episode.SHAPED_RETURN] = math.nan  # no SafeLane reward of its own
+            video = ""
             if i < recorded:
                 path = folder / video_name(cell.scenario, i)
                 if not path.is_file():
                     raise EvaluationError(f"video {path} of {agent.name} was not written")
-                row["video"] = f"videos/{agent.slug}/{path.name}"
-        rows.extend(cell_rows)
+                video = f"videos/{agent.slug}/{path.name}"
+            rows.append(
+                {
+                    "group": agent.group,
+                    "training_seed": agent.training_seed,
+                    "checkpoint": "" if agent.checkpoint is None else str(agent.checkpoint),
+                    "scenario": cell.scenario,
+                    "env_id": env_cfg["id"],
+                    "density": cell.density,
+                    "vehicles": cell.vehicles,
+                    "lanes": cell.lanes,
+                    "eval_seed": seed,
+                    **metrics,
+                    "video": video,
+                }
+            )
     return rows
