@@ -4,13 +4,15 @@ Usage::
 
     python benchmarks/bench_env.py [--runs 3] [--steps 30] [--scenarios v0,v0-lateral,fast-v0,v0-80,v0-120]
     python benchmarks/bench_env.py --batched 16     # also N fast envs stepped as one array program
+    python benchmarks/bench_env.py --resets 20      # also seeded resets/s
 
 Each run resets both envs with the same seed and plays the same random actions (restarting the
 episode when it ends). The stock and fast runs of a scenario alternate, so that background load
 affects both alike. Medians over runs are printed as a Markdown table with the ratio fast/stock.
 With ``--batched N``, also ``N`` fast envs whose roads step together
 (:func:`safelane.sim.simulate_together`, what ``env.num_envs=N`` runs), as env steps/s over all of
-them, and its ratio to stock.
+them, and its ratio to stock. With ``--resets N``, also seeded resets/s (``N`` per run): stock, fast,
+and fast with the stock vehicle placement (:mod:`safelane.sim.scene` off), alternating.
 """
 
 from __future__ import annotations
@@ -20,16 +22,18 @@ import os
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 import argparse
+import contextlib
 import platform
 import statistics
 import sys
 import time
+from unittest import mock
 
 import highway_env
 import numpy as np
 
 from safelane.cli import positive_int
-from safelane.sim import fast_sim_exact, make_highway, simulate_together
+from safelane.sim import fast_sim_exact, make_highway, scene, simulate_together
 
 LATERAL = {"type": "DiscreteMetaAction", "longitudinal": False}
 
@@ -82,6 +86,26 @@ def batched_steps_per_second(env_id: str, config: dict, n: int, steps: int, seed
     return n * steps / elapsed
 
 
+def resets_per_second(env_id: str, config: dict, backend: str, resets: int, seed: int) -> float:
+    """Seeded resets/s of one env (``backend``: stock, fast, or fast_stock_placement)."""
+    env = make_highway(env_id, config, fast_sim=backend != "stock")
+    placement = (
+        mock.patch.object(scene, "transcribed", lambda *_: False)
+        if backend == "fast_stock_placement"
+        else contextlib.nullcontext()
+    )
+    with placement:
+        t0 = time.perf_counter()
+        for k in range(resets):
+            env.reset(seed=seed * 1000 + k)
+        elapsed = time.perf_counter() - t0
+    env.close()
+    return resets / elapsed
+
+
+RESET_BACKENDS = ("stock", "fast", "fast_stock_placement")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -103,6 +127,12 @@ def main(argv: list[str] | None = None) -> int:
         type=positive_int,
         default=None,
         help="also N fast envs stepped as one array program",
+    )
+    parser.add_argument(
+        "--resets",
+        type=positive_int,
+        default=None,
+        help="also N seeded resets per run: stock, fast, fast with the stock vehicle placement",
     )
     args = parser.parse_args(argv)
     names = [s.strip() for s in args.scenarios.split(",") if s.strip()]
@@ -145,6 +175,25 @@ def main(argv: list[str] | None = None) -> int:
         if n:
             line += f" {b:.1f} | {b / s:.1f}x |"
         print(line)
+    if args.resets:
+        print(
+            "\n| scenario | resets/run | stock resets/s | fast resets/s | fast, stock placement "
+            "resets/s | fast/stock | fast / fast with stock placement |"
+        )
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for name in names:
+            label, env_id, config, _ = SCENARIOS[name]
+            runs = {backend: [] for backend in RESET_BACKENDS}
+            for run in range(args.runs):
+                for backend in RESET_BACKENDS:
+                    runs[backend].append(
+                        resets_per_second(env_id, config, backend, args.resets, seed=run)
+                    )
+            st, fa, fs = (statistics.median(runs[b]) for b in RESET_BACKENDS)
+            print(
+                f"| {label} | {args.resets} | {st:.1f} | {fa:.1f} | {fs:.1f} | {fa / st:.2f}x | "
+                f"{fa / fs:.2f}x |"
+            )
     return 0
 
 

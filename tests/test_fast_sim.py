@@ -301,6 +301,91 @@ def test_construction_builds_no_scene_and_the_first_seeded_reset_is_stock():
     assert_same_state(stock, fast, "after the first seeded reset")
 
 
+@pytest.mark.parametrize("env_id", ["highway-v0", "highway-fast-v0"])
+@pytest.mark.parametrize(
+    "config",
+    [
+        None,
+        {"vehicles_count": 80, "vehicles_density": 2.0, "lanes_count": 5},
+        {"controlled_vehicles": 2, "vehicles_count": 30},
+        {"ego_spacing": 0.0, "vehicles_density": 0.5},  # a zero ego offset: the stock expression
+        {"other_vehicles_type": "highway_env.vehicle.behavior.LinearVehicle"},
+    ],
+    ids=lambda c: "default" if c is None else ",".join(sorted(c)),
+)
+def test_the_transcribed_vehicle_placement_builds_the_stock_scene(monkeypatch, env_id, config):
+    """The fast env places its vehicles with :mod:`safelane.sim.scene` (x0 linear in the vehicle
+    count): over several seeded resets, the same vehicles, the same behaviour draws, the same
+    collision flags, and the generator left in the same state as stock's."""
+    from safelane.sim import scene
+
+    used = []
+    transcription = scene.create_vehicles
+    monkeypatch.setattr(scene, "create_vehicles", lambda env: (used.append(1), transcription(env)))
+    stock = make_highway(env_id, config, fast_sim=False)
+    fast = make_highway(env_id, config, fast_sim=True)
+    for seed in (3, 4, 5):
+        obs_s, _ = stock.reset(seed=seed)
+        obs_f, _ = fast.reset(seed=seed)
+        assert obs_s.tobytes() == obs_f.tobytes()
+        assert_same_state(stock, fast, f"after reset({seed})")
+        a, b = stock.unwrapped.road.vehicles, fast.unwrapped.road.vehicles
+        assert [v.check_collisions for v in a] == [v.check_collisions for v in b]
+        assert [getattr(v, "DELTA", None) for v in a] == [getattr(v, "DELTA", None) for v in b]
+        assert [
+            getattr(v, "ACCELERATION_PARAMETERS", None).tobytes()
+            if hasattr(v, "ACCELERATION_PARAMETERS")
+            else None
+            for v in a
+        ] == [
+            getattr(v, "ACCELERATION_PARAMETERS", None).tobytes()
+            if hasattr(v, "ACCELERATION_PARAMETERS")
+            else None
+            for v in b
+        ]
+        assert stock.unwrapped.np_random.random() == fast.unwrapped.np_random.random()
+    assert len(used) == 3
+
+
+class OwnPlacement(IDMVehicle):
+    """Traffic with its own ``create_random`` (the default: stock placement, counted)."""
+
+    placed = 0
+
+    @classmethod
+    def create_random(cls, road, **kwargs):
+        cls.placed += 1
+        return super().create_random(road, **kwargs)
+
+
+def test_own_vehicle_creation_or_placement_runs_its_own_code():
+    """The transcription runs only where it is the stock code: an env class with its own
+    ``_create_vehicles`` below the fast mixin, or other vehicles with their own ``create_random``,
+    run theirs."""
+    from safelane.sim import scene
+    from safelane.sim.fast import FastHighwayEnv, _FastSimMixin
+
+    created = []
+
+    class Custom(HighwayEnv):
+        def _create_vehicles(self):
+            created.append(1)
+            super()._create_vehicles()
+
+    class FastCustom(_FastSimMixin, Custom):
+        pass
+
+    assert scene.transcribed(FastHighwayEnv(), _FastSimMixin)
+    custom = FastCustom()
+    assert not scene.transcribed(custom, _FastSimMixin)
+    custom.reset(seed=1)
+    assert created == [1]
+    own = FastHighwayEnv({"other_vehicles_type": f"{__name__}.OwnPlacement", "vehicles_count": 5})
+    assert not scene.transcribed(own, _FastSimMixin)
+    own.reset(seed=1)
+    assert OwnPlacement.placed == 5
+
+
 # --------------------------------------------------------------------------- isolation / API
 
 

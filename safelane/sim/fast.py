@@ -2,7 +2,9 @@
 
 Nothing in highway-env is patched. :class:`FastHighwayEnv` and :class:`FastHighwayEnvFast`
 subclass the stock environments and let the stock code build the scene (so configuration handling
-and random number consumption are untouched); then they swap the class of the objects they own for
+and random number consumption are untouched), the vehicles' placement by a transcription of the
+stock code that draws the same numbers in the same order (:mod:`safelane.sim.scene`: linear
+instead of quadratic in the vehicle count); then they swap the class of the objects they own for
 an accelerated subclass that adds no state:
 
 * ``Road`` -> :class:`~safelane.sim.road.FastRoad` (neighbour index, collision broad phase,
@@ -32,7 +34,7 @@ from highway_env.envs.common.observation import KinematicObservation
 from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
 from highway_env.road.road import Road, RoadNetwork
 
-from safelane.sim import traffic
+from safelane.sim import scene, traffic
 from safelane.sim.observation import FastKinematicObservation
 from safelane.sim.road import FastRoad, FastRoadNetwork
 from safelane.sim.vehicles import FAST_VEHICLE_CLASSES
@@ -87,7 +89,10 @@ class _FastSimMixin:
             road._safelane_init()
 
     def _create_vehicles(self) -> None:
-        super()._create_vehicles()
+        if scene.transcribed(self, _FastSimMixin):
+            scene.create_vehicles(self)  # the stock method, its placement linear (scene.py)
+        else:
+            super()._create_vehicles()
         for vehicle in self.road.vehicles:
             fast_cls = FAST_VEHICLE_CLASSES.get(type(vehicle))
             if fast_cls is not None:
