@@ -2,19 +2,19 @@
 
 ``HighwayEnv._create_vehicles`` places each new vehicle with ``Vehicle.create_random``, whose
 ``x0 = np.max([lane.local_coordinates(v.position)[0] for v in road.vehicles])`` makes a reset
-quadratic in the vehicle count: half of a highway-v0 reset (1,275 ``local_coordinates`` calls),
-a tenth of an evaluation. :func:`create_vehicles` is a transcription of that method (and of
-``HighwayEnvFast``'s, which also turns the other vehicles' collision checks off) and
+quadratic in the vehicle count: 1,275 ``local_coordinates`` calls a highway-v0 reset, ~7 % of an
+evaluation's time under cProfile. :func:`create_vehicles` is a transcription of that method (and
+of ``HighwayEnvFast``'s, which also turns the other vehicles' collision checks off) and
 :func:`create_random` one of ``Vehicle.create_random``: the same random draws in the same order,
 the same floating-point operations, with one exact substitution.
 
 On an axis-aligned straight lane (:func:`~safelane.sim.road.axis_info`: direction exactly
-``(1, 0)``) ``local_coordinates(p)[0]`` is ``p[0] - sx`` exactly up to the sign of zero (see
-:mod:`safelane.sim.road`). Rounding ``x -> fl(x - sx)`` is monotone, so the largest of the rounded
-differences is the rounded difference of the largest ``p[0]`` (NaN and infinities propagate
-alike): ``x0 = max(p[0]) - sx``, for finite float64 positions (else the stock expression). The sign of a zero ``x0`` cannot reach the vehicle: the next
-operation adds a positive offset (``x0 + d == x0' + d`` for ``x0, x0' = ±0`` and ``d > 0``);
-where the offset is not positive, or the lane is not an axis lane, the stock expression runs.
+``(1, 0)``) and a finite position, ``local_coordinates(p)[0]`` is ``p[0] - sx`` exactly up to the
+sign of zero (see :mod:`safelane.sim.road`). Rounding ``x -> fl(x - sx)`` is monotone, so the
+largest rounded difference is the rounded difference of the largest ``p[0]``:
+``x0 = max(p[0]) - sx``. The sign of a zero ``x0`` cannot reach the vehicle: the next operation
+adds the positive offset (``+0 + d == -0 + d`` for ``d > 0``). Where a position is not finite,
+the offset is not positive, or the lane is not an axis lane, the stock expression runs.
 """
 
 from __future__ import annotations
