@@ -47,6 +47,7 @@ TRAFFIC_KEYS = (
 #: ``sub_env_cfgs``): they set only the traffic highway-env creates at a reset, not the specs, the
 #: transforms (which read ``lanes_count``) or a step's timing.
 SUB_ENV_KEYS = ("vehicles_count", "vehicles_density")
+_ABSENT = object()
 #: ``env.actions`` -> highway-env's action config. ``lateral``: the paper's 3 actions (0 = change to
 #: the left lane, 1 = keep lane, 2 = change to the right lane; the speed as ``env.longitudinal``
 #: says). ``meta``: highway-env's 5 meta-actions (the lateral ones, then faster, slower).
@@ -210,7 +211,7 @@ def check_sub_env_cfgs(env_cfg: Mapping[str, Any], sub_env_cfgs: Sequence[Mappin
         differing = sorted(
             k
             for k in set(env_cfg) | set(cfg)
-            if k not in SUB_ENV_KEYS and (k not in cfg or k not in env_cfg or cfg[k] != env_cfg[k])
+            if k not in SUB_ENV_KEYS and cfg.get(k, _ABSENT) != env_cfg.get(k, _ABSENT)
         )
         if differing:
             raise ValueError(

@@ -301,6 +301,12 @@ def test_construction_builds_no_scene_and_the_first_seeded_reset_is_stock():
     assert_same_state(stock, fast, "after the first seeded reset")
 
 
+def linear_parameters(vehicle) -> bytes | None:
+    """A ``LinearVehicle``'s randomised behaviour (None for other vehicles)."""
+    params = getattr(vehicle, "ACCELERATION_PARAMETERS", None)
+    return None if params is None else np.asarray(params).tobytes()
+
+
 @pytest.mark.parametrize("env_id", ["highway-v0", "highway-fast-v0"])
 @pytest.mark.parametrize(
     "config",
@@ -308,7 +314,8 @@ def test_construction_builds_no_scene_and_the_first_seeded_reset_is_stock():
         None,
         {"vehicles_count": 80, "vehicles_density": 2.0, "lanes_count": 5},
         {"controlled_vehicles": 2, "vehicles_count": 30},
-        {"ego_spacing": 0.0, "vehicles_density": 0.5},  # a zero ego offset: the stock expression
+        # the second ego, placed behind traffic with a zero offset, takes the stock expression
+        {"ego_spacing": 0.0, "controlled_vehicles": 2, "vehicles_count": 20},
         {"other_vehicles_type": "highway_env.vehicle.behavior.LinearVehicle"},
     ],
     ids=lambda c: "default" if c is None else ",".join(sorted(c)),
@@ -332,17 +339,7 @@ def test_the_transcribed_vehicle_placement_builds_the_stock_scene(monkeypatch, e
         a, b = stock.unwrapped.road.vehicles, fast.unwrapped.road.vehicles
         assert [v.check_collisions for v in a] == [v.check_collisions for v in b]
         assert [getattr(v, "DELTA", None) for v in a] == [getattr(v, "DELTA", None) for v in b]
-        assert [
-            getattr(v, "ACCELERATION_PARAMETERS", None).tobytes()
-            if hasattr(v, "ACCELERATION_PARAMETERS")
-            else None
-            for v in a
-        ] == [
-            getattr(v, "ACCELERATION_PARAMETERS", None).tobytes()
-            if hasattr(v, "ACCELERATION_PARAMETERS")
-            else None
-            for v in b
-        ]
+        assert [linear_parameters(v) for v in a] == [linear_parameters(v) for v in b]
         assert stock.unwrapped.np_random.random() == fast.unwrapped.np_random.random()
     assert len(used) == 3
 
@@ -375,6 +372,7 @@ def test_own_vehicle_creation_or_placement_runs_its_own_code():
     class FastCustom(_FastSimMixin, Custom):
         pass
 
+    OwnPlacement.placed = 0
     assert scene.transcribed(FastHighwayEnv(), _FastSimMixin)
     custom = FastCustom()
     assert not scene.transcribed(custom, _FastSimMixin)
