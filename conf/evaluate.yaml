@@ -23,9 +23,10 @@ peers_trusted: false      # false: a peer's model.zip is loaded without unpickli
                           # for files you trust)
 output_dir: ${hydra:runtime.output_dir}  # episodes.csv, report.md and the plots go here
 include_rule_based: true  # also evaluate the rule-based baselines of eval.rule_policies
-workers: auto             # evaluate this many agents at a time, one process and core each (the
-                          # episodes are the same); auto: one per CPU core when every agent has
-                          # >= 50 episodes (a worker's start-up costs ~6 s), else 1
+workers: auto             # run the agents' batches of episodes in this many processes, one core
+                          # each, the largest batches first (the episodes are the same); forked
+                          # from evaluate.py, they start in milliseconds; auto: one per CPU core
+                          # when every agent has >= 50 episodes, else 1
 batch_envs: 32            # run up to this many episodes at once, as a batched env whose roads step
                           # as one array program; cells whose envs differ only in their traffic (a
                           # grid column's densities) share batches (the rows are the same; 1: one

@@ -323,9 +323,10 @@ def test_batched_episodes_give_the_same_rows(sweep, tmp_path):
     """Episodes run together as a batched env (``batch_envs``) give the rows of one episode at a
     time, in the same order: the trained agent, every rule baseline, shielded ones included. With
     batches of 3, one batch holds the two density cells' episodes (3 of the 4: simulations of
-    different traffic in one batched env) and another the rest with the next cell's."""
+    different traffic in one batched env) and another the rest with the next cell's. The same
+    with the batches in two processes forked from ``evaluate.py``'s."""
     runs = []
-    for batch in (1, 3):
+    for batch, workers in ((1, 1), (3, 1), (3, 2)):
         out = run_script(
             "evaluate.py",
             f"checkpoint={checkpoint_of(sweep)}",
@@ -333,14 +334,18 @@ def test_batched_episodes_give_the_same_rows(sweep, tmp_path):
             "eval.densities=[0.5,1.5]",
             "shield@rule_shield=ttc",
             f"batch_envs={batch}",
-            f"hydra.run.dir={tmp_path / str(batch)}",
+            f"workers={workers}",
+            f"hydra.run.dir={tmp_path / f'{batch}-{workers}'}",
         )
         assert out.returncode == 0, out.stderr
-        runs.append(pd.read_csv(tmp_path / str(batch) / "episodes.csv"))
-    one_at_a_time, batched = runs
+        runs.append(pd.read_csv(tmp_path / f"{batch}-{workers}" / "episodes.csv"))
+    one_at_a_time, batched, in_two_processes = runs
     assert len(one_at_a_time) == 6 * 8  # the agent, 3 rule baselines, 2 shielded ones
     assert one_at_a_time.groupby("scenario")["vehicles"].nunique()["grid"] == 2  # two traffics
     pd.testing.assert_frame_equal(one_at_a_time, batched)
+    # the batches of every agent shared by two processes forked from evaluate.py's
+    assert "batches in 2 processes (forked)" in out.stdout
+    pd.testing.assert_frame_equal(one_at_a_time, in_two_processes)
 
 
 def test_metrics_use_the_evaluations_feature_horizons_for_every_agent(

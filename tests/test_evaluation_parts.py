@@ -370,10 +370,15 @@ def test_an_agent_whose_shield_reads_other_feature_settings_is_refused(compose_c
         check_features(shielded, {"ttc_horizon": 5.0})
 
 
-def test_workers_evaluate_agents_in_parallel_with_the_same_rows(compose_config):
-    """``workers=2``: agents in two processes, the same episodes in the same order."""
+def test_workers_evaluate_agents_in_parallel_with_the_same_rows(compose_config, monkeypatch):
+    """``workers=2``: the agents' batches in two fresh processes (loky: this test runner has
+    threads; the forked ones run in ``test_evaluation.py``'s batched-episodes test), the same
+    episodes in the same order; also with a worker per batch."""
+    from safelane.evaluation import runner
     from safelane.evaluation.config import EvaluationError, validate_config
     from safelane.evaluation.runner import Agent, evaluate_agents, rule_agents
+
+    monkeypatch.setattr(runner, "_can_fork", lambda: False)
 
     cfg = compose_config("sweep_dir=x", "eval=smoke", config_name="evaluate")
     cfg = OmegaConf.to_container(cfg, resolve=False)
@@ -383,8 +388,14 @@ def test_workers_evaluate_agents_in_parallel_with_the_same_rows(compose_config):
     )
     agents = rule_agents(["keep_lane", "mobil", "idm_mobil"], [trained])
     rows = evaluate_agents(cfg, agents, log=lambda _: None)
-    parallel = evaluate_agents({**cfg, "workers": 2}, agents, log=lambda _: None)
+    logs = []
+    parallel = evaluate_agents({**cfg, "workers": 2}, agents, log=logs.append)
     assert len(rows) == 3 * 6 and pd.DataFrame(parallel).equals(pd.DataFrame(rows))
+    assert logs[0] == "9 batches in 2 processes (fresh)"  # 3 agents x 3 cells
+    assert [line.split(":")[0] for line in logs[1:]] == [f"evaluated {a.name}" for a in agents]
+    one_each = evaluate_agents({**cfg, "workers": 2}, agents[:1], log=logs.append)
+    assert logs[-2] == "3 batches in 2 processes (fresh)"
+    assert pd.DataFrame(one_each).equals(pd.DataFrame(rows[:6]))
     assert len({row["group"] for row in rows}) == 3
     for bad in (0, 1.5, "two"):
         with pytest.raises(EvaluationError, match=r"^workers=.* must be auto or an integer >= 1"):
@@ -392,8 +403,8 @@ def test_workers_evaluate_agents_in_parallel_with_the_same_rows(compose_config):
 
 
 def test_auto_workers_are_one_per_core_for_a_long_evaluation_only(compose_config):
-    """``workers: auto`` (the default): a worker's start-up (~6 s of imports) pays off only over
-    many episodes; never more workers than agents."""
+    """``workers: auto`` (the default): one per core for an evaluation of many episodes per
+    agent (a single agent too: its batches run in parallel), one for a short one."""
     import os
 
     from omegaconf import OmegaConf
@@ -407,7 +418,8 @@ def test_auto_workers_are_one_per_core_for_a_long_evaluation_only(compose_config
     )
     assert default["workers"] == "auto"
     assert worker_count(default, [None] * 8) == min(cores, 8)  # 140 episodes per agent
-    assert worker_count(default, [None]) == 1
+    assert worker_count(default, [None]) == cores
+    assert worker_count(default, []) == 1
     assert worker_count(smoke, [None] * 8) == 1  # 12 episodes per agent
     assert AUTO_WORKERS_MIN_EPISODES > 12
     assert worker_count({**smoke, "workers": 3}, [None] * 8) == 3

@@ -10,16 +10,19 @@ from __future__ import annotations
 import copy
 import json
 import math
+import multiprocessing
 import os
 import re
+import threading
 import warnings
 from collections.abc import Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
-from joblib import Parallel, delayed
+from joblib.externals.loky import get_reusable_executor
 
 from safelane import metrics as episode
 from safelane.checkpoint import AgentFile, CheckpointManager, load_agent
@@ -418,10 +421,10 @@ def evaluate_agents(
     headline scenario are recorded into ``video_dir/<agent>/``; their rows name the file
     (``video``, relative to the report folder, which holds ``videos/``).
 
-    ``cfg["workers"] = W > 1`` evaluates W agents at a time, each in its own process (joblib's
-    loky workers, one torch thread each; ``auto``: :func:`worker_count`). An episode is a pure
-    function of the agent and its seed, so the rows are the same, in the same order, as with one
-    worker.
+    ``cfg["workers"] = W > 1`` runs the agents' batches (:func:`agent_jobs`) in W processes (one
+    torch thread each; ``auto``: :func:`worker_count`), the largest first, so that the processes
+    finish together whatever each agent costs. An episode is a pure function of the agent and its
+    seed, so the rows are the same, in the same order, as with one worker.
     """
     grid = cfg["eval"]
     check_disjoint_seeds(
@@ -432,33 +435,79 @@ def evaluate_agents(
         check_features(agent, features)  # every refusal before the first episode
         check_cell_bounds(agent, grid)
     workers = worker_count(cfg, agents)
+    per_agent = []
     if workers <= 1:
-        per_agent = []
         for agent in agents:
             per_agent.append(evaluate_agent(cfg, agent, video_dir))
             log(f"evaluated {agent.name}: {len(per_agent[-1])} episodes")
-    else:
-        run = Parallel(n_jobs=workers, backend="loky", return_as="generator")
-        per_agent = []
-        for agent, rows in zip(
-            agents,
-            run(delayed(_evaluate_in_worker)(cfg, a, video_dir) for a in agents),
-            strict=True,
-        ):
-            per_agent.append(rows)
-            log(f"evaluated {agent.name}: {len(rows)} episodes")
+        return [row for rows in per_agent for row in rows]
+    plans = [agent_jobs(cfg, agent, video_dir) for agent in agents]
+    # (agent, job): recording jobs first (one env, one episode after the other), then by size
+    order = sorted(
+        ((a, j) for a, (_, jobs) in enumerate(plans) for j in range(len(jobs))),
+        key=lambda aj: (not plans[aj[0]][1][aj[1]].video, -len(plans[aj[0]][1][aj[1]].seeds)),
+    )
+    results: list[dict] = [{} for _ in agents]  # per agent: (cell index, seed) -> metrics
+    left = [len(jobs) for _, jobs in plans]
+    logged = 0
+    workers = min(workers, len(order))
+    fork = _can_fork()
+    log(f"{len(order)} batches in {workers} processes ({'forked' if fork else 'fresh'})")
+    pool = _pool(workers, fork)
+    futures = {}
+    try:
+        futures = {pool.submit(run_job, cfg, agents[a], plans[a][1][j]): (a, j) for a, j in order}
+        for future in as_completed(futures):
+            a, j = futures[future]
+            results[a].update(zip(plans[a][1][j].keys, future.result(), strict=True))
+            left[a] -= 1
+            while logged < len(agents) and not left[logged]:  # in the agents' order
+                per_agent.append(agent_rows(agents[logged], plans[logged][0], results[logged]))
+                log(f"evaluated {agents[logged].name}: {len(per_agent[-1])} episodes")
+                logged += 1
+    finally:
+        for future in futures:  # after an error: the batches not started are dropped
+            future.cancel()
+        if fork:  # loky's executor stays, for the next call (its workers idle out)
+            pool.shutdown(wait=True)
     return [row for rows in per_agent for row in rows]
 
 
-#: ``workers: auto`` evaluates agents in parallel only when each has at least this many episodes: a
-#: worker process pays ~6 s of imports, a default-grid episode takes ~0.5 s (highway-v0, fast sim).
+def _pool(workers: int, fork: bool):
+    """``workers`` processes: forked from this one (they start with its imports and agents, in
+    milliseconds), or loky's fresh interpreters (~6 s of imports each)."""
+    if fork:
+        context = multiprocessing.get_context("fork")
+        return ProcessPoolExecutor(workers, mp_context=context, initializer=_one_thread)
+    return get_reusable_executor(workers, initializer=_one_thread)
+
+
+def _can_fork() -> bool:
+    """Whether this process runs a single thread (as ``evaluate.py`` does): forking a process
+    with other threads (a test runner's) can copy a lock that one of them holds."""
+    if os.name != "posix" or "fork" not in multiprocessing.get_all_start_methods():
+        return False
+    try:
+        threads = len(os.listdir("/proc/self/task"))
+    except OSError:  # no procfs: cannot tell
+        return False
+    return threads == 1 and threading.active_count() == 1
+
+
+def _one_thread() -> None:
+    torch.set_num_threads(1)  # as evaluate.py: small batches, one core per worker
+
+
+#: ``workers: auto`` evaluates in parallel only when each agent has at least this many episodes:
+#: a default-grid episode takes ~0.5 s (highway-v0, fast sim), a worker forked from evaluate.py
+#: starts in milliseconds, a fresh one pays ~6 s of imports.
 AUTO_WORKERS_MIN_EPISODES = 50
 
 
 def worker_count(cfg: Mapping[str, Any], agents: Sequence[Agent]) -> int:
-    """How many agents are evaluated at a time: ``workers``, or for ``auto`` one per CPU core this
-    process may use when every agent has :data:`AUTO_WORKERS_MIN_EPISODES` episodes (else 1);
-    never more than the agents."""
+    """How many processes run the agents' batches: ``workers``, or for ``auto`` one per CPU core
+    this process may use when every agent has :data:`AUTO_WORKERS_MIN_EPISODES` episodes (else
+    1); one without agents."""
     workers = cfg.get("workers") or 1
     if workers == "auto":
         grid = cfg["eval"]
@@ -466,24 +515,33 @@ def worker_count(cfg: Mapping[str, Any], agents: Sequence[Agent]) -> int:
             grid["densities"]
         ) * len(grid["lanes"]) * episodes_in(grid, None)
         workers = len(os.sched_getaffinity(0)) if episodes >= AUTO_WORKERS_MIN_EPISODES else 1
-    return max(1, min(int(workers), len(agents)))
+    return max(1, int(workers)) if agents else 1
 
 
-def _evaluate_in_worker(cfg: Mapping[str, Any], agent: Agent, video_dir: Path | None) -> list:
-    torch.set_num_threads(1)  # as evaluate.py: batch-1 inference, one core per worker
-    return evaluate_agent(cfg, agent, video_dir)
+@dataclass
+class Job:
+    """One batch of an agent's episodes (:func:`run_batch`): seed ``seeds[i]`` on
+    ``env_cfgs[i]`` (or every seed on ``env_cfgs[0]``, one after the other, recording with
+    ``video``); ``keys[i]``: the (cell index, seed) its result answers."""
+
+    keys: list[tuple[int, int]]
+    env_cfgs: list[dict]
+    seeds: list[int]
+    video: tuple[Path, int, str] | None = None
 
 
-def evaluate_agent(cfg: Mapping[str, Any], agent: Agent, video_dir: Path | None) -> list[dict]:
-    """One agent's episodes over every scenario and grid cell (:func:`evaluate_agents`)."""
-    grid, metrics_cfg = cfg["eval"], cfg["metrics"]
-    table = [m for m in episode.episode_metrics(metrics_cfg) if m.label is not None]
+def agent_jobs(cfg: Mapping[str, Any], agent: Agent, video_dir: Path | None):
+    """``(plans, jobs)``: the agent's cells (scenarios, then the grid) with their env configs
+    and seeds, and the batches that run their episodes: ``batch_envs`` episodes at a time, as one
+    batched env, across the cells that differ only in their traffic (a grid column's densities:
+    fewer, fuller batches than one per cell); a recorded scenario on one env."""
+    grid = cfg["eval"]
     features = dict(grid.get("features") or {})
     overrides = grid.get("env_overrides") or {}
     videos = int(cfg.get("video") or 0) if video_dir is not None else 0
     cells = scenario_cells(grid) + grid_cells(grid, agent.config["env"])
     batch = int(cfg.get("batch_envs") or 1)
-    plans, results = [], {}  # results: (cell index, seed) -> metrics
+    plans, jobs = [], []
     pending: dict[str, list[tuple[int, int]]] = {}  # batch key -> [(cell index, seed)]
     for index, cell in enumerate(cells):
         env_cfg = cell_env_config(agent.config["env"], cell, overrides, features)
@@ -493,30 +551,39 @@ def evaluate_agent(cfg: Mapping[str, Any], agent: Agent, video_dir: Path | None)
         recorded = videos if cell.scenario == grid.get("headline") else 0
         folder = None if not recorded else Path(video_dir) / agent.slug
         plans.append((cell, env_cfg, seeds, recorded, folder))
+        keys = [(index, s) for s in seeds]
         if recorded:  # one env, recording
-            episodes = run_batch(
-                agent, [env_cfg], seeds, metrics_cfg, grid, table, (folder, recorded, cell.scenario)
-            )
-            results.update(zip([(index, s) for s in seeds], episodes, strict=True))
+            jobs.append(Job(keys, [env_cfg], list(seeds), (folder, recorded, cell.scenario)))
         elif batch == 1:  # one env per cell, its episodes one after the other
-            episodes = run_batch(agent, [env_cfg], seeds, metrics_cfg, grid, table)
-            results.update(zip([(index, s) for s in seeds], episodes, strict=True))
+            jobs.append(Job(keys, [env_cfg], list(seeds)))
         else:
-            pending.setdefault(batch_key(env_cfg), []).extend((index, s) for s in seeds)
-    # batch_envs episodes at a time, as one batched env, across the cells that differ only in
-    # their traffic (a grid column's densities): fewer, fuller batches than one per cell
-    for jobs in pending.values():
-        for start in range(0, len(jobs), batch):
-            chunk = jobs[start : start + batch]
-            episodes = run_batch(
-                agent,
-                [plans[i][1] for i, _ in chunk],
-                [s for _, s in chunk],
-                metrics_cfg,
-                grid,
-                table,
-            )
-            results.update(zip(chunk, episodes, strict=True))
+            pending.setdefault(batch_key(env_cfg), []).extend(keys)
+    for keys in pending.values():
+        for start in range(0, len(keys), batch):
+            chunk = keys[start : start + batch]
+            jobs.append(Job(chunk, [plans[i][1] for i, _ in chunk], [s for _, s in chunk]))
+    return plans, jobs
+
+
+def run_job(cfg: Mapping[str, Any], agent: Agent, job: Job) -> list[dict]:
+    """The metrics of a :class:`Job`'s episodes, in its order."""
+    grid, metrics_cfg = cfg["eval"], cfg["metrics"]
+    table = [m for m in episode.episode_metrics(metrics_cfg) if m.label is not None]
+    return run_batch(agent, job.env_cfgs, job.seeds, metrics_cfg, grid, table, job.video)
+
+
+def evaluate_agent(cfg: Mapping[str, Any], agent: Agent, video_dir: Path | None) -> list[dict]:
+    """One agent's episodes over every scenario and grid cell (:func:`evaluate_agents`)."""
+    plans, jobs = agent_jobs(cfg, agent, video_dir)
+    results = {}  # (cell index, seed) -> metrics
+    for job in jobs:
+        results.update(zip(job.keys, run_job(cfg, agent, job), strict=True))
+    return agent_rows(agent, plans, results)
+
+
+def agent_rows(agent: Agent, plans, results) -> list[dict]:
+    """One row per episode of the agent, cell after cell (:func:`agent_jobs`' plans), from each
+    episode's metrics (``results[cell index, seed]``)."""
     rows = []
     for index, (cell, env_cfg, seeds, recorded, folder) in enumerate(plans):
         for i, seed in enumerate(seeds):
