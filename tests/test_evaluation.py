@@ -3,7 +3,12 @@ reports from real checkpoints (groups, headline scenario, seed-level intervals, 
 driver, feature horizons, videos), reproducibility, and one-line errors for bad input."""
 
 import copy
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import matplotlib
@@ -11,7 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import run_script
+from conftest import REPO_ROOT, run_script
 from tensordict import TensorDict
 
 from safelane.env import make_env
@@ -346,6 +351,54 @@ def test_batched_episodes_give_the_same_rows(sweep, tmp_path):
     # the batches of every agent shared by two processes forked from evaluate.py's
     assert "batches in 2 processes (forked)" in out.stdout
     pd.testing.assert_frame_equal(one_at_a_time, in_two_processes)
+
+
+def children_of(pid: int) -> list[int]:
+    """The live child processes of ``pid`` (from /proc: field 4 of ``stat`` is the parent)."""
+    children = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            children.append(int(stat.parent.name))
+    return children
+
+
+def test_ctrl_c_stops_every_worker_and_writes_no_report(sweep, tmp_path):
+    """Ctrl-C (SIGINT to the terminal's process group) during a parallel evaluation: the worker
+    processes stop at once, evaluate.py exits 130 with one line, and no report is left."""
+    out_dir = tmp_path / "out"
+    process = subprocess.Popen(
+        [sys.executable, "-u", "evaluate.py", f"checkpoint={checkpoint_of(sweep)}", "workers=2"]
+        + [f"hydra.run.dir={out_dir}"],  # the default grid: minutes of episodes
+        cwd=REPO_ROOT,
+        env=dict(os.environ, SDL_VIDEODRIVER="dummy", OMP_NUM_THREADS="1"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        for line in process.stdout:
+            if "batches in 2 processes (forked)" in line:
+                break
+        for _ in range(100):  # the pool forks its workers right after that line
+            children = children_of(process.pid)
+            if len(children) >= 2:
+                break
+            time.sleep(0.1)
+        assert len(children) == 2
+        time.sleep(2)  # into their first batches
+        os.killpg(process.pid, signal.SIGINT)
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 130
+    assert stderr.strip().splitlines()[-1] == "error: interrupted: no report written"
+    assert not children_of(process.pid) and not any(Path(f"/proc/{c}").exists() for c in children)
+    assert not out_dir.exists()
 
 
 def test_metrics_use_the_evaluations_feature_horizons_for_every_agent(

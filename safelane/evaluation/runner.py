@@ -13,10 +13,11 @@ import math
 import multiprocessing
 import os
 import re
+import signal
 import threading
 import warnings
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -453,33 +454,63 @@ def evaluate_agents(
     workers = min(workers, len(order))
     fork = _can_fork()
     log(f"{len(order)} batches in {workers} processes ({'forked' if fork else 'fresh'})")
-    pool = _pool(workers, fork)
-    futures = {}
-    try:
-        futures = {pool.submit(run_job, cfg, agents[a], plans[a][1][j]): (a, j) for a, j in order}
-        for future in as_completed(futures):
-            a, j = futures[future]
-            results[a].update(zip(plans[a][1][j].keys, future.result(), strict=True))
-            left[a] -= 1
-            while logged < len(agents) and not left[logged]:  # in the agents' order
-                per_agent.append(agent_rows(agents[logged], plans[logged][0], results[logged]))
-                log(f"evaluated {agents[logged].name}: {len(per_agent[-1])} episodes")
-                logged += 1
-    finally:
-        for future in futures:  # after an error: the batches not started are dropped
-            future.cancel()
-        if fork:  # loky's executor stays, for the next call (its workers idle out)
-            pool.shutdown(wait=True)
+
+    def collect(done: tuple[int, int, list[dict]]) -> None:
+        nonlocal logged
+        a, j, episodes = done
+        results[a].update(zip(plans[a][1][j].keys, episodes, strict=True))
+        left[a] -= 1
+        while logged < len(agents) and not left[logged]:  # in the agents' order
+            per_agent.append(agent_rows(agents[logged], plans[logged][0], results[logged]))
+            log(f"evaluated {agents[logged].name}: {len(per_agent[-1])} episodes")
+            logged += 1
+
+    tasks = [(a, j, cfg, agents[a], plans[a][1][j]) for a, j in order]
+    _run_in_processes(workers, fork, tasks, collect)
     return [row for rows in per_agent for row in rows]
 
 
-def _pool(workers: int, fork: bool):
-    """``workers`` processes: forked from this one (they start with its imports and agents, in
-    milliseconds), or loky's fresh interpreters (~6 s of imports each)."""
+def _run_task(task) -> tuple[int, int, list[dict]]:
+    a, j, cfg, agent, job = task
+    return a, j, run_job(cfg, agent, job)
+
+
+def _run_in_processes(workers: int, fork: bool, tasks, collect) -> None:
+    """``_run_task`` of every task in ``workers`` processes, dispatched in the tasks' order;
+    ``collect`` gets each result as it completes. The processes are forked from this one (they start
+    with its imports and agents, in milliseconds) or, with ``fork`` false, loky's fresh
+    interpreters (~6 s of imports each). An error or Ctrl-C stops them all at once."""
     if fork:
-        context = multiprocessing.get_context("fork")
-        return ProcessPoolExecutor(workers, mp_context=context, initializer=_one_thread)
-    return get_reusable_executor(workers, initializer=_one_thread)
+        pool = multiprocessing.get_context("fork").Pool(workers, initializer=_forked_worker)
+        try:
+            for done in pool.imap_unordered(_run_task, tasks):
+                collect(done)
+        except BaseException:
+            pool.terminate()
+            raise
+        finally:
+            pool.close()
+            pool.join()
+        return
+    executor = get_reusable_executor(workers, initializer=_one_thread)
+    futures = [executor.submit(_run_task, task) for task in tasks]
+    try:
+        for future in as_completed(futures):
+            collect(future.result())
+    except BaseException:
+        for future in futures:
+            future.cancel()
+        executor.shutdown(wait=True, kill_workers=True)
+        raise
+
+
+def _forked_worker() -> None:
+    _one_thread()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's: it stops the pool
+
+
+def _one_thread() -> None:
+    torch.set_num_threads(1)  # as evaluate.py: small batches, one core per worker
 
 
 def _can_fork() -> bool:
@@ -492,10 +523,6 @@ def _can_fork() -> bool:
     except OSError:  # no procfs: cannot tell
         return False
     return threads == 1 and threading.active_count() == 1
-
-
-def _one_thread() -> None:
-    torch.set_num_threads(1)  # as evaluate.py: small batches, one core per worker
 
 
 #: ``workers: auto`` evaluates in parallel only when each agent has at least this many episodes:
