@@ -138,6 +138,66 @@ def test_neighbour_tables_match_stock_with_ties():
     env.close()
 
 
+def stock_neighbour_scan(x, y, road, n_veh, lane):
+    """``Road.neighbour_vehicles`` of each of the first ``n_veh`` items on ``lane`` (sx, sy,
+    half width + margin, min s, max s), the stock loop over every item of its road in list
+    order: the front is the nearest at ``s_v >= s`` (the last such on a tie), the rear the
+    nearest at ``s_v < s`` (the first)."""
+    sx, sy, hw, min_s, max_s = lane
+    answers = []
+    for k in range(n_veh):
+        s = x[k] - sx
+        s_front = s_rear = None
+        front = rear = -1
+        for i in range(x.size):
+            if i == k or (road is not None and road[i] != road[k]):
+                continue
+            s_v, lat_v = x[i] - sx, y[i] - sy
+            if not (abs(lat_v) <= hw and min_s <= s_v and max_s > s_v):  # on_lane(margin=1)
+                continue
+            if s <= s_v and (s_front is None or s_v <= s_front):
+                s_front, front = s_v, i
+            if s_v < s and (s_rear is None or s_v > s_rear):
+                s_rear, rear = s_v, i
+        answers.append((front, rear))
+    return answers
+
+
+def test_lane_neighbours_answer_the_stock_scan_on_random_roads():
+    """``substep.lane_neighbours`` (one sort of the items by road and x, cumulative counts) gives
+    the stock scan's answers for every vehicle and lane: several roads in one call, objects after
+    the vehicles, exact ties of x, rounding ties (distinct x, the same x - sx), signed zeros and
+    non-finite positions."""
+    rng = np.random.default_rng(11)
+    for trial in range(300):
+        roads, lanes = int(rng.integers(1, 5)), int(rng.integers(1, 5))
+        n_veh = int(rng.integers(0, 12)) * roads
+        n = n_veh + int(rng.integers(0, 4))
+        x = rng.uniform(-10, 300, n)
+        if trial % 3 == 0:  # exact ties, signed zeros
+            x = np.round(x / 20) * 20
+            x[rng.random(n) < 0.1] = -0.0
+        if trial % 5 == 0:  # rounding ties: x - sx equal for distinct x
+            x = 1e16 + rng.integers(0, 6, n) * 1.0
+        y = rng.integers(-1, lanes + 1, n) * 4.0 + rng.normal(0, 1.5, n) * (rng.random(n) < 0.3)
+        if trial % 4 == 0:
+            for values in (x, y):
+                values[rng.random(n) < 0.05] = rng.choice([np.nan, np.inf, -np.inf])
+        road = None
+        if roads > 1 or trial % 2:
+            road = rng.integers(0, roads, n).astype(np.int64)
+        sx = rng.choice([0.0, 0.1, -3.3, 4.0], lanes) if trial % 5 else np.full(lanes, 3.0)
+        sy = np.arange(lanes) * 4.0
+        hw = np.full(lanes, 3.0)
+        min_s, max_s = np.full(lanes, -5.0), np.full(lanes, rng.choice([250.0, 2e16]))
+        front, rear = substep.lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s)
+        for j in range(lanes):
+            lane = (sx[j], sy[j], hw[j], min_s[j], max_s[j])
+            expected = stock_neighbour_scan(x, y, road, n_veh, lane)
+            got = list(zip(front[j].tolist(), rear[j].tolist(), strict=True))
+            assert got == expected, (trial, j)
+
+
 def test_separation_filter_never_skips_a_stock_collision():
     """Pairs that ``_surely_separated`` skips are pairs where the stock polygon test finds neither
     an intersection nor a future intersection."""

@@ -413,60 +413,89 @@ def lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s):
 
     ``road`` (an int array, or None for one road) gives each item's road: the lanes ``sx ...
     max_s`` are those of every road, and an item only sees the items of its own road (the
-    results of a road are the same as when it is alone)."""
+    results of a road are the same as when it is alone).
+
+    The answers of a stock scan: the objects of each lane are ordered by their s on it, then by
+    position (a query comes before the objects at its own s), and each query counts the objects
+    before it. One sort of the items by road and x gives both: s = x - sx never decreases along
+    it (the rounding is monotone), so each lane's objects come in that order (by position where
+    a rounding tie gives unequal x the same s: then sorted again), and a cumulative count along
+    it gives each query's count (``tests/test_fast_sim_*``: identical to the stock scans)."""
     k = sx.size
-    sx = sx[:, None]
-    sy = sy[:, None]
-    hw = hw[:, None]
-    min_s = min_s[:, None]
-    max_s = max_s[:, None]
-    S = x[None, :] - sx
-    lat = y[None, :] - sy
-    # AbstractLane.on_lane(position, s, lat, margin=1) on exact coordinates
-    on = (np.abs(lat) <= hw) & (min_s <= S) & (max_s > S)
-    ej, ep = np.nonzero(on)
-    es = S[ej, ep]
-    n_e = ej.size
-    q_s = S[:, :n_veh].ravel()
-    q_j = np.repeat(np.arange(k, dtype=np.int64), n_veh)
-    q_k = np.tile(np.arange(n_veh, dtype=np.int64), k)
-    n_keys = k
-    if road is not None:  # one lane key per (road, lane)
-        n_keys = k * (int(road.max()) + 1 if road.size else 1)
-        ej = road[ep] * k + ej
-        q_j = road[q_k] * k + q_j
-    n_q = q_s.size
+    n = x.size
+    S = x[None, :] - sx[:, None]
+    lat = y[None, :] - sy[:, None]
+    on = (np.abs(lat) <= hw[:, None]) & (min_s[:, None] <= S) & (max_s[:, None] > S)
+    n_roads = int(road.max()) + 1 if road is not None and road.size else 1
+    n_keys = k * n_roads
+    n_q = k * n_veh
     front = np.full(n_q, -1, dtype=np.int64)
     rear = np.full(n_q, -1, dtype=np.int64)
-    if n_e and n_q:
-        keys_j = np.concatenate([ej, q_j])
-        keys_s = np.concatenate([es, q_s])
-        kind = np.concatenate([np.ones(n_e, dtype=np.int8), np.zeros(n_q, dtype=np.int8)])
-        tie = np.concatenate([ep, np.zeros(n_q, dtype=np.int64)])
-        order = np.lexsort((tie, kind, keys_s, keys_j))  # by lane, s, query first, position
-        is_q = order >= n_e
-        ent = order[~is_q]
-        E_j = ej[ent]
-        E_s = es[ent]
-        E_p = ep[ent]
-        t = np.flatnonzero(is_q)
-        g = np.empty(n_q, dtype=np.int64)
-        g[order[is_q] - n_e] = t - np.arange(t.size)  # objects before each query
-        lane_start = np.searchsorted(E_j, np.arange(n_keys + 1), "left")
-        bound = (E_j[1:] != E_j[:-1]) | (E_s[1:] != E_s[:-1])
-        gid = np.concatenate([[0], np.cumsum(bound)])
-        g_last = np.searchsorted(gid, gid, "right") - 1
-        g_first = np.searchsorted(gid, gid, "left")
-        start = lane_start[q_j]
-        end = lane_start[q_j + 1]
-        nan = _isnan(q_s)
-        m = g_last[np.minimum(g, n_e - 1)]
-        cand = E_p[m]
-        prev = E_p[np.maximum(m - 1, 0)]
-        nxt = E_p[g_last[np.minimum(m + 1, n_e - 1)]]
-        front = _where(cand != q_k, cand, _where(m > g, prev, _where(m + 1 < end, nxt, -1)))
-        front = _where((g < end) & ~nan, front, -1)
-        rear = _where((g > start) & ~nan, E_p[g_first[np.maximum(g - 1, 0)]], -1)
+    if not (n_veh and on.any()):
+        return front.reshape(k, n_veh), rear.reshape(k, n_veh)
+    # The items by road and x (stable: by position among equal x). Along them each lane's s
+    # (x - sx: the rounding is monotone) never decreases within a road.
+    if road is None:
+        order = np.argsort(x, kind="stable")
+        item_road = np.zeros(n, dtype=np.int64)
+    else:
+        order = np.lexsort((x, road))
+        item_road = road
+    r_sorted = item_road[order]
+    new_road = np.empty(n, dtype=bool)
+    new_road[:1] = True
+    new_road[1:] = r_sorted[1:] != r_sorted[:-1]
+    on_sorted = on[:, order]
+    s_sorted = S[:, order]
+    # The objects on each lane key (lane-major: key = lane * roads + road) by s, then position:
+    # the items' order, but where a rounding tie makes equal s of unequal x, by position.
+    ej, at_sorted = np.nonzero(on_sorted)
+    E_j = ej * n_roads + r_sorted[at_sorted]
+    E_s = s_sorted[ej, at_sorted]
+    E_p = order[at_sorted]
+    same = (E_j[1:] == E_j[:-1]) & (E_s[1:] == E_s[:-1])
+    if (same & (E_p[1:] < E_p[:-1])).any():
+        ent = np.lexsort((E_p, E_s, E_j))
+        E_j, E_s, E_p = E_j[ent], E_s[ent], E_p[ent]
+        same = (E_j[1:] == E_j[:-1]) & (E_s[1:] == E_s[:-1])
+    n_e = E_j.size
+    lane_start = np.searchsorted(E_j, np.arange(n_keys + 1), "left")
+    # g: the objects before each query (a query before the objects of its own s): those of the
+    # keys before its own, and those of its key at a smaller s, i.e. at the items before its run
+    # of equal s within its road
+    pos = np.arange(n, dtype=np.int64)
+    run = np.empty((k, n), dtype=bool)
+    run[:, :1] = True
+    run[:, 1:] = s_sorted[:, 1:] != s_sorted[:, :-1]
+    run |= new_road
+    run_start = np.maximum.accumulate(_where(run, pos, 0), axis=1)
+    road_start = np.maximum.accumulate(_where(new_road, pos, 0))
+    counts = np.zeros((k, n + 1), dtype=np.int64)
+    np.cumsum(on_sorted, axis=1, out=counts[:, 1:])
+    flat = counts.ravel()
+    rows = (np.arange(k, dtype=np.int64) * (n + 1))[:, None]
+    below_sorted = flat[run_start + rows] - flat[road_start[None, :] + rows]
+    at = np.empty(n, dtype=np.int64)
+    at[order] = pos
+    p = at[:n_veh]
+    q_k = np.tile(np.arange(n_veh, dtype=np.int64), k)
+    q_j = (np.arange(k, dtype=np.int64) * n_roads)[:, None] + item_road[None, :n_veh]
+    q_j = q_j.ravel()
+    q_s = S[:, :n_veh].ravel()
+    start = lane_start[q_j]
+    end = lane_start[q_j + 1]
+    g = start + below_sorted[:, p].ravel()
+    gid = np.concatenate([[0], np.cumsum(~same)])
+    g_last = np.searchsorted(gid, gid, "right") - 1
+    g_first = np.searchsorted(gid, gid, "left")
+    nan = _isnan(q_s)
+    m = g_last[np.minimum(g, n_e - 1)]
+    cand = E_p[m]
+    prev = E_p[np.maximum(m - 1, 0)]
+    nxt = E_p[g_last[np.minimum(m + 1, n_e - 1)]]
+    front = _where(cand != q_k, cand, _where(m > g, prev, _where(m + 1 < end, nxt, -1)))
+    front = _where((g < end) & ~nan, front, -1)
+    rear = _where((g > start) & ~nan, E_p[g_first[np.maximum(g - 1, 0)]], -1)
     return front.reshape(k, n_veh), rear.reshape(k, n_veh)
 
 
