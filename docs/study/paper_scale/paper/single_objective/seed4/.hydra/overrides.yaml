@@ -1,0 +1,9 @@
+- experiment=single_objective
+- env=highway
+- env.actions=lateral
+- env.longitudinal=fixed
+- budget=paper
+- env.num_envs=10
+- greedy_eval.interval_frames=5000
+- seed=4
+- progress_bar=false
