@@ -6,7 +6,7 @@ metrics table; ``video=N`` also records N headline episodes of each agent as MP4
 Bad input (missing or corrupt checkpoint, a size mismatch, an empty grid or sweep, a peer's
 model.zip holding pickled objects without ``peers_trusted=true``, an output directory holding a
 training run or another report...) prints one line ``error: <message>`` on stderr and exits with
-code 2; Ctrl-C stops every worker and exits with code 130, no report written.
+code 2; Ctrl-C stops every worker and exits with code 130.
 """
 
 import sys
@@ -68,7 +68,7 @@ def main(cfg: DictConfig) -> None:
         fail(str(error))
     except KeyboardInterrupt:  # the workers are stopped; the reports are written last
         remove_fresh_run_dir(Path(HydraConfig.get().runtime.output_dir))
-        fail("interrupted: no report written", code=130)
+        fail("interrupted: the evaluation stopped before its report was complete", code=130)
     print(summary)
     print(f"reports written to {config['output_dir']}")
 

@@ -369,35 +369,36 @@ def children_of(pid: int) -> list[int]:
 def test_ctrl_c_stops_every_worker_and_writes_no_report(sweep, tmp_path):
     """Ctrl-C (SIGINT to the terminal's process group) during a parallel evaluation: the worker
     processes stop at once, evaluate.py exits 130 with one line, and no report is left."""
-    out_dir = tmp_path / "out"
-    process = subprocess.Popen(
-        [sys.executable, "-u", "evaluate.py", f"checkpoint={checkpoint_of(sweep)}", "workers=2"]
-        + [f"hydra.run.dir={out_dir}"],  # the default grid: minutes of episodes
-        cwd=REPO_ROOT,
-        env=dict(os.environ, SDL_VIDEODRIVER="dummy", OMP_NUM_THREADS="1"),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
-    )
+    out_dir, log = tmp_path / "out", tmp_path / "console.log"
+    with open(log, "w") as console:
+        process = subprocess.Popen(
+            [sys.executable, "-u", "evaluate.py", f"checkpoint={checkpoint_of(sweep)}"]
+            + ["workers=2", f"hydra.run.dir={out_dir}"],  # the default grid: minutes of episodes
+            cwd=REPO_ROOT,
+            env=dict(os.environ, SDL_VIDEODRIVER="dummy", OMP_NUM_THREADS="1"),
+            stdout=console,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
     try:
-        for line in process.stdout:
-            if "batches in 2 processes (forked)" in line:
-                break
-        for _ in range(100):  # the pool forks its workers right after that line
-            children = children_of(process.pid)
-            if len(children) >= 2:
-                break
-            time.sleep(0.1)
+        deadline = time.monotonic() + 120
+        while "batches in 2 processes (forked)" not in log.read_text():
+            assert process.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.2)
+        while len(children := children_of(process.pid)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)  # the pool forks its workers right after that line
         assert len(children) == 2
         time.sleep(2)  # into their first batches
         os.killpg(process.pid, signal.SIGINT)
-        _, stderr = process.communicate(timeout=60)
+        process.wait(timeout=60)
     finally:
-        process.kill()
-    assert process.returncode == 130
-    assert stderr.strip().splitlines()[-1] == "error: interrupted: no report written"
-    assert not children_of(process.pid) and not any(Path(f"/proc/{c}").exists() for c in children)
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+    lines = log.read_text().strip().splitlines()
+    assert process.returncode == 130, lines[-20:]
+    assert lines[-1] == "error: interrupted: the evaluation stopped before its report was complete"
+    assert not any(Path(f"/proc/{child}").exists() for child in children)
     assert not out_dir.exists()
 
 

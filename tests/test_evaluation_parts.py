@@ -402,6 +402,49 @@ def test_workers_evaluate_agents_in_parallel_with_the_same_rows(compose_config, 
             validate_config({**cfg, "workers": bad})
 
 
+WORKER_FAULTS = """
+import os, sys
+from safelane.evaluation import runner
+from safelane.evaluation.config import EvaluationError
+
+def fake_job(cfg, agent, job):  # a batch's episodes, or a fault
+    if job == "die":
+        os._exit(3)  # as the out-of-memory killer would
+    if job == "refuse":
+        raise EvaluationError("refused")
+    return [job]
+
+runner.run_job = fake_job
+assert runner._can_fork()  # a fresh interpreter runs one thread
+for jobs in (["a", "b", "c"], ["a", "die", "c"], ["a", "refuse", "c"]):
+    done = []
+    work = (None, [None], [(None, jobs)])
+    try:
+        runner._run_in_processes(2, True, work, [(0, j) for j in range(3)], done.append)
+        print(sorted(episodes for _, _, episodes in done))
+    except EvaluationError as error:
+        print("error:", error)
+"""
+
+
+def test_forked_workers_return_every_batch_and_stop_on_a_fault():
+    """The forked pool (in a fresh, single-threaded interpreter, as evaluate.py's): every
+    batch's result; a worker that dies or a batch that raises is one EvaluationError, not a
+    hang or a traceback."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", WORKER_FAULTS], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == [
+        "[['a'], ['b'], ['c']]",
+        "error: an evaluation worker process died (killed, e.g. out of memory?); no report written",
+        "error: refused",
+    ]
+
+
 def test_auto_workers_are_one_per_core_for_a_long_evaluation_only(compose_config):
     """``workers: auto`` (the default): one per core for an evaluation of many episodes per
     agent (a single agent too: its batches run in parallel), one for a short one."""
@@ -417,7 +460,7 @@ def test_auto_workers_are_one_per_core_for_a_long_evaluation_only(compose_config
         compose_config("sweep_dir=x", "eval=smoke", config_name="evaluate")
     )
     assert default["workers"] == "auto"
-    assert worker_count(default, [None] * 8) == min(cores, 8)  # 140 episodes per agent
+    assert worker_count(default, [None] * 8) == cores  # 140 episodes per agent
     assert worker_count(default, [None]) == cores
     assert worker_count(default, []) == 1
     assert worker_count(smoke, [None] * 8) == 1  # 12 episodes per agent

@@ -163,11 +163,14 @@ def stock_neighbour_scan(x, y, road, n_veh, lane):
     return answers
 
 
-def test_lane_neighbours_answer_the_stock_scan_on_random_roads():
+def test_lane_neighbours_answer_the_stock_scan_on_random_roads(monkeypatch):
     """``substep.lane_neighbours`` (one sort of the items by road and x, cumulative counts) gives
     the stock scan's answers for every vehicle and lane: several roads in one call, objects after
     the vehicles, exact ties of x, rounding ties (distinct x, the same x - sx), signed zeros and
     non-finite positions."""
+    resorts = []  # the objects sorted again (3 keys): a rounding tie put them out of order
+    lexsort = np.lexsort
+    monkeypatch.setattr(np, "lexsort", lambda keys: resorts.append(len(keys) == 3) or lexsort(keys))
     rng = np.random.default_rng(11)
     for trial in range(300):
         roads, lanes = int(rng.integers(1, 5)), int(rng.integers(1, 5))
@@ -189,13 +192,15 @@ def test_lane_neighbours_answer_the_stock_scan_on_random_roads():
         sx = rng.choice([0.0, 0.1, -3.3, 4.0], lanes) if trial % 5 else np.full(lanes, 3.0)
         sy = np.arange(lanes) * 4.0
         hw = np.full(lanes, 3.0)
-        min_s, max_s = np.full(lanes, -5.0), np.full(lanes, rng.choice([250.0, 2e16]))
+        far = trial % 5 == 0 or rng.random() < 0.5  # the rounding ties' x (1e16) on the lanes
+        min_s, max_s = np.full(lanes, -5.0), np.full(lanes, 2e16 if far else 250.0)
         front, rear = substep.lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s)
         for j in range(lanes):
             lane = (sx[j], sy[j], hw[j], min_s[j], max_s[j])
             expected = stock_neighbour_scan(x, y, road, n_veh, lane)
             got = list(zip(front[j].tolist(), rear[j].tolist(), strict=True))
             assert got == expected, (trial, j)
+    assert any(resorts)  # the tie path ran
 
 
 def test_separation_filter_never_skips_a_stock_collision():

@@ -17,13 +17,15 @@ import signal
 import threading
 import warnings
 from collections.abc import Mapping, Sequence
-from concurrent.futures import as_completed
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 from joblib.externals.loky import get_reusable_executor
+from joblib.externals.loky.process_executor import TerminatedWorkerError
 
 from safelane import metrics as episode
 from safelane.checkpoint import AgentFile, CheckpointManager, load_agent
@@ -452,6 +454,11 @@ def evaluate_agents(
     left = [len(jobs) for _, jobs in plans]
     logged = 0
     workers = min(workers, len(order))
+    if workers <= 1:  # a single batch: no process to start
+        per_agent = [evaluate_agent(cfg, agent, video_dir) for agent in agents]
+        for agent, rows in zip(agents, per_agent, strict=True):
+            log(f"evaluated {agent.name}: {len(rows)} episodes")
+        return [row for rows in per_agent for row in rows]
     fork = _can_fork()
     log(f"{len(order)} batches in {workers} processes ({'forked' if fork else 'fresh'})")
 
@@ -465,9 +472,19 @@ def evaluate_agents(
             log(f"evaluated {agents[logged].name}: {len(per_agent[-1])} episodes")
             logged += 1
 
-    tasks = [(a, j, cfg, agents[a], plans[a][1][j]) for a, j in order]
-    _run_in_processes(workers, fork, tasks, collect)
+    _run_in_processes(workers, fork, (cfg, agents, plans), order, collect)
     return [row for rows in per_agent for row in rows]
+
+
+#: What forked workers read their batches from (set before they are forked): ``(cfg, agents,
+#: plans)``. Only each batch's ``(agent, job)`` indices travel to them, no agent is pickled.
+_FORKED_WORK: tuple | None = None
+
+
+def _run_forked(aj: tuple[int, int]) -> tuple[int, int, list[dict]]:
+    cfg, agents, plans = _FORKED_WORK
+    a, j = aj
+    return a, j, run_job(cfg, agents[a], plans[a][1][j])
 
 
 def _run_task(task) -> tuple[int, int, list[dict]]:
@@ -475,32 +492,55 @@ def _run_task(task) -> tuple[int, int, list[dict]]:
     return a, j, run_job(cfg, agent, job)
 
 
-def _run_in_processes(workers: int, fork: bool, tasks, collect) -> None:
-    """``_run_task`` of every task in ``workers`` processes, dispatched in the tasks' order;
-    ``collect`` gets each result as it completes. The processes are forked from this one (they start
-    with its imports and agents, in milliseconds) or, with ``fork`` false, loky's fresh
-    interpreters (~6 s of imports each). An error or Ctrl-C stops them all at once."""
+def _run_in_processes(workers: int, fork: bool, work, order, collect) -> None:
+    """Every batch ``(a, j)`` of ``order`` (of ``work = (cfg, agents, plans)``) in ``workers``
+    processes, dispatched in that order; ``collect`` gets each result as it completes. The
+    processes are forked from this one (they start with its imports and agents, in
+    milliseconds) or, with ``fork`` false, loky's fresh interpreters (~6 s of imports each,
+    every batch sent with its agent). An error, a worker that dies or Ctrl-C stops them all at
+    once."""
+    global _FORKED_WORK
     if fork:
-        pool = multiprocessing.get_context("fork").Pool(workers, initializer=_forked_worker)
+        _FORKED_WORK = work
+        context = multiprocessing.get_context("fork")
+        pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_forked_worker)
+        futures = []
         try:
-            for done in pool.imap_unordered(_run_task, tasks):
-                collect(done)
-        except BaseException:
-            pool.terminate()
+            futures = [pool.submit(_run_forked, aj) for aj in order]
+            for future in as_completed(futures):
+                collect(future.result())
+        except BaseException as error:
+            for future in futures:
+                future.cancel()
+            for process in list((getattr(pool, "_processes", None) or {}).values()):
+                process.terminate()  # a running batch too: the pool has no public way
+            if isinstance(error, BrokenProcessPool):
+                raise EvaluationError(
+                    "an evaluation worker process died (killed, e.g. out of memory?); no report "
+                    "written"
+                ) from None
             raise
         finally:
-            pool.close()
-            pool.join()
+            pool.shutdown(wait=True, cancel_futures=True)
+            _FORKED_WORK = None
         return
+    cfg, agents, plans = work
     executor = get_reusable_executor(workers, initializer=_one_thread)
-    futures = [executor.submit(_run_task, task) for task in tasks]
+    futures = []
     try:
+        futures = [
+            executor.submit(_run_task, (a, j, cfg, agents[a], plans[a][1][j])) for a, j in order
+        ]
         for future in as_completed(futures):
             collect(future.result())
-    except BaseException:
+    except BaseException as error:
         for future in futures:
             future.cancel()
         executor.shutdown(wait=True, kill_workers=True)
+        if isinstance(error, TerminatedWorkerError):
+            raise EvaluationError(
+                "an evaluation worker process died (killed, e.g. out of memory?); no report written"
+            ) from None
         raise
 
 

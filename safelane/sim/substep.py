@@ -372,8 +372,8 @@ class _Neighbours:
 
     As in :meth:`~safelane.sim.road.FastRoad._lane_entry`, the objects on lane ``j`` are those
     that pass ``on_lane(margin=1)`` on exact coordinates, ordered by ``s`` then by list position;
-    one ``lexsort`` orders them together with the queries (a query before the objects of equal
-    ``s``), which gives for each query the index ``bisect_left`` would. The front is the last
+    each query gets the index ``bisect_left`` would give (a query before the objects of equal
+    ``s``; :func:`lane_neighbours` counts them along one sort of the items). The front is the last
     object in list order among the smallest ``s >= s_q``, skipping the querying vehicle; the rear
     the first one among the largest ``s < s_q``. A NaN ``s_q`` has neither.
     """
