@@ -554,15 +554,12 @@ def _one_thread() -> None:
 
 
 def _can_fork() -> bool:
-    """Whether this process runs a single thread (as ``evaluate.py`` does): forking a process
-    with other threads (a test runner's) can copy a lock that one of them holds."""
+    """Whether this process runs no Python thread but its main one (as ``evaluate.py``): forking
+    a process with other Python threads (a test runner's, a logger's) can copy a lock that one of
+    them holds. The native pools (numpy's BLAS threads, torch's at one thread) are fork-aware."""
     if os.name != "posix" or "fork" not in multiprocessing.get_all_start_methods():
         return False
-    try:
-        threads = len(os.listdir("/proc/self/task"))
-    except OSError:  # no procfs: cannot tell
-        return False
-    return threads == 1 and threading.active_count() == 1
+    return threading.active_count() == 1
 
 
 #: ``workers: auto`` evaluates in parallel only when each agent has at least this many episodes:
