@@ -437,13 +437,7 @@ def evaluate_agents(
     for agent in agents:
         check_features(agent, features)  # every refusal before the first episode
         check_cell_bounds(agent, grid)
-    workers = worker_count(cfg, agents)
     per_agent = []
-    if workers <= 1:
-        for agent in agents:
-            per_agent.append(evaluate_agent(cfg, agent, video_dir))
-            log(f"evaluated {agent.name}: {len(per_agent[-1])} episodes")
-        return [row for rows in per_agent for row in rows]
     plans = [agent_jobs(cfg, agent, video_dir) for agent in agents]
     # (agent, job): recording jobs first (one env, one episode after the other), then by size
     order = sorted(
@@ -453,11 +447,11 @@ def evaluate_agents(
     results: list[dict] = [{} for _ in agents]  # per agent: (cell index, seed) -> metrics
     left = [len(jobs) for _, jobs in plans]
     logged = 0
-    workers = min(workers, len(order))
-    if workers <= 1:  # a single batch: no process to start
-        per_agent = [evaluate_agent(cfg, agent, video_dir) for agent in agents]
-        for agent, rows in zip(agents, per_agent, strict=True):
-            log(f"evaluated {agent.name}: {len(rows)} episodes")
+    workers = min(worker_count(cfg, agents), len(order))
+    if workers <= 1:  # one process (or a single batch): no process to start
+        for agent in agents:
+            per_agent.append(evaluate_agent(cfg, agent, video_dir))
+            log(f"evaluated {agent.name}: {len(per_agent[-1])} episodes")
         return [row for rows in per_agent for row in rows]
     fork = _can_fork()
     log(f"{len(order)} batches in {workers} processes ({'forked' if fork else 'fresh'})")
