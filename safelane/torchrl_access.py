@@ -6,11 +6,18 @@ place to mend (the resume-after-SIGKILL test fails loudly first).
 
 from __future__ import annotations
 
-from tensordict import TensorDictBase
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorStorage
-from torchrl.envs import ActionMask, EnvBase, SerialEnv, TransformedEnv
+from torchrl.envs import ActionMask, EnvBase, GymWrapper, SerialEnv, TransformedEnv
 
 from safelane.sim import simulate_together
+from safelane.transforms.info import HighwayInfoReader
+
+#: the entries a highway env's step writes besides its info reader's (``GymLikeEnv._step``)
+OBSERVATION, REWARD = "observation", "reward"
+DONE_KEYS = ("done", "terminated", "truncated")
 
 
 def _base(env: EnvBase) -> EnvBase:
@@ -93,9 +100,13 @@ def samples_stored_rows(buffer) -> bool:
 class HighwaySerialEnv(SerialEnv):
     """A ``SerialEnv`` of highway envs whose simulations run as one array program.
 
-    Before the sub-envs step one by one (``SerialEnv._step``), the roads of the fast ones are
-    stepped together (:func:`safelane.sim.fast.simulate_together`): each sub-env's step then only
-    observes. Each road gives the same floats as alone, so the data are a plain ``SerialEnv``'s.
+    Before the sub-envs step, the roads of the fast ones are stepped together
+    (:func:`safelane.sim.fast.simulate_together`): each sub-env's step then only observes. Each
+    road gives the same floats as alone, so the data are a plain ``SerialEnv``'s. When every
+    sub-env is a plain ``GymWrapper`` with SafeLane's info reader (``make_base_env``'s), their
+    steps are also read as one batch (:meth:`_read_together`: one tensor per key instead of one
+    TensorDict per sub-env, which cost ~10 % of a batched step in TorchRL's per-env plumbing);
+    otherwise ``SerialEnv._step`` reads them one by one.
 
     Examples:
         >>> import functools
@@ -111,15 +122,70 @@ class HighwaySerialEnv(SerialEnv):
     """
 
     def _step(self, tensordict):
-        if not self.is_closed:
-            subs = self._envs
-            stepping = tensordict.get("_step", None)
-            rows = range(len(subs))
-            if stepping is not None:
-                rows = stepping.reshape(len(subs)).nonzero().flatten().tolist()
-            actions = tensordict.get(self.action_key)
-            simulate_together(
-                [gym_env(subs[i]) for i in rows],
-                [subs[i].read_action(actions[i]) for i in rows],
+        if self.is_closed:  # SerialEnv._step starts the sub-envs, then steps them one by one
+            return super()._step(tensordict)
+        subs = self._envs
+        stepping = tensordict.get("_step", None)
+        partial = stepping is not None and not stepping.all()
+        workers = self._step_worker_mask(stepping) if partial else None
+        rows = workers.nonzero().flatten().tolist() if partial else list(range(len(subs)))
+        actions = tensordict.get(self.action_key)
+        envs = [gym_env(subs[i]) for i in rows]
+        moves = [subs[i].read_action(actions[i]) for i in rows]
+        simulate_together(envs, moves)
+        if not rows or not self._reads_together():
+            return super()._step(tensordict)
+        out = self._read_together([env.step(move) for env, move in zip(envs, moves, strict=True)])
+        if not partial:
+            return out
+        # as SerialEnv._step's partial step: the rows not stepped keep a copy of their input's
+        # entries (zeros where it has none), the stepped ones get their step's
+        result = out.new_zeros(tensordict.shape)
+        result.update(tensordict.select(*result.keys(True, True), strict=False).clone())
+        result[workers] = out
+        return result
+
+    def _reads_together(self) -> bool:
+        """Whether every sub-env's step is a plain ``GymWrapper`` step read by
+        :class:`~safelane.transforms.HighwayInfoReader` alone, on this env's device, with
+        exactly the keys :meth:`_read_together` writes (decided once: the sub-envs are fixed)."""
+        known = self.__dict__.get("_sl_reads_together")
+        if known is None:
+            keys = {OBSERVATION, REWARD, *DONE_KEYS, *HighwayInfoReader().info_spec.keys()}
+            known = (
+                not self._non_tensor_keys
+                and set(self._selected_step_keys) == keys
+                and all(
+                    type(sub) is GymWrapper
+                    and sub.wrapper_frame_skip == 1
+                    and sub.device == self.device
+                    and list(map(type, sub.info_dict_reader)) == [HighwayInfoReader]
+                    and set(sub.observation_spec.keys())
+                    - set(sub.info_dict_reader[0].info_spec.keys())
+                    == {OBSERVATION}
+                    for sub in self._envs
+                )
             )
-        return super()._step(tensordict)
+            self.__dict__["_sl_reads_together"] = known
+        return known
+
+    def _read_together(self, results) -> TensorDictBase:
+        """What ``GymLikeEnv._step`` makes of each ``gym_env.step`` result (the observation and
+        the reward in their specs' dtypes, the done flags, the info reader's entries), for all
+        of them at once: one row per result, in order."""
+        observations, rewards, terminated, truncated, infos = zip(*results, strict=True)
+        n = len(results)
+        sub = self._envs[0]
+        terminated = torch.tensor(terminated, dtype=torch.bool).reshape(n, 1)
+        truncated = torch.tensor(truncated, dtype=torch.bool).reshape(n, 1)
+        values = {
+            OBSERVATION: torch.as_tensor(
+                np.stack(observations), dtype=sub.observation_spec[OBSERVATION].dtype
+            ),
+            REWARD: torch.tensor(rewards, dtype=sub.reward_spec.dtype).reshape(n, 1),
+            "done": terminated | truncated,
+            "terminated": terminated,
+            "truncated": truncated,
+            **HighwayInfoReader.read_batch(infos),
+        }
+        return TensorDict._new_unsafe(values, batch_size=torch.Size([n]), device=self.device)

@@ -195,23 +195,38 @@ def test_a_step_with_another_action_than_simulated_is_refused():
         env.step(0)
 
 
-def _serial_rollout(cls, env_cfg, seed):
+def _serial_rollout(cls, env_cfg, seed, until_all_done=False):
     env = cls(3, functools.partial(make_base_env, env_cfg))
     env.set_seed(seed)
     torch.manual_seed(seed)
-    data = env.rollout(40, break_when_any_done=False)
+    data = env.rollout(40, break_when_any_done=False, break_when_all_done=until_all_done)
     env.close()
     return data
 
 
-def test_highway_serial_env_gives_a_serial_envs_data(compose_config):
-    """SafeLane's batched env (``env.num_envs > 1``) against TorchRL's ``SerialEnv`` of the same
-    envs: the same rollout, partial resets included."""
+@pytest.mark.parametrize("until_all_done", [False, True], ids=["resets", "partial_steps"])
+def test_highway_serial_env_gives_a_serial_envs_data(compose_config, monkeypatch, until_all_done):
+    """SafeLane's batched env (``env.num_envs > 1``: roads stepped together, sub-envs read as
+    one batch) against TorchRL's ``SerialEnv`` of the same envs: the same rollout, with the same
+    keys, shapes and dtypes, whether the ended envs reset (partial resets) or stop while the
+    others go on (partial steps, as the evaluation runs its episodes)."""
+    reads = []
+    read_together = HighwaySerialEnv._read_together
+    monkeypatch.setattr(
+        HighwaySerialEnv,
+        "_read_together",
+        lambda self, results: reads.append(len(results)) or read_together(self, results),
+    )
     cfg = compose_config("env=highway_fast", "env.vehicles_count=25", "env.vehicles_density=2")
     env_cfg = dict(cfg.env)
-    batched = _serial_rollout(HighwaySerialEnv, env_cfg, 11)
-    serial = _serial_rollout(SerialEnv, env_cfg, 11)
-    assert batched["next", "done"].sum() >= 2  # envs reset at different times
+    batched = _serial_rollout(HighwaySerialEnv, env_cfg, 11, until_all_done)
+    serial = _serial_rollout(SerialEnv, env_cfg, 11, until_all_done)
+    assert batched["next", "done"].sum() >= 2  # envs ended at different times
+    assert min(reads) < 3 if until_all_done else set(reads) == {3}  # read as one batch
+    assert set(batched.keys(True, True)) == set(serial.keys(True, True))
+    for key in serial.keys(True, True):
+        assert batched[key].dtype == serial[key].dtype, key
+    assert batched.shape == serial.shape
     assert (batched == serial).all()
 
 

@@ -28,12 +28,30 @@ class HighwayInfoReader(BaseInfoDictReader):
     """
 
     def __call__(self, info_dict: dict, tensordict: TensorDictBase) -> TensorDictBase:
-        rewards = info_dict.get("rewards", {})
-        tensordict.set(CRASHED, torch.tensor([bool(info_dict.get("crashed", False))]))
-        tensordict.set(SPEED, torch.tensor([float(info_dict.get("speed", 0.0))]))
-        on_road = bool(rewards.get("on_road_reward", 1.0) > 0)
-        tensordict.set(ON_ROAD, torch.tensor([on_road]))
+        for key, value in self.read_batch([info_dict]).items():
+            tensordict.set(key, value.reshape(1))
         return tensordict
+
+    @staticmethod
+    def values(info_dict: dict) -> tuple[bool, float, bool]:
+        """``(crashed, speed, on_road)`` of one info dict, as Python scalars."""
+        rewards = info_dict.get("rewards", {})
+        return (
+            bool(info_dict.get("crashed", False)),
+            float(info_dict.get("speed", 0.0)),
+            bool(rewards.get("on_road_reward", 1.0) > 0),
+        )
+
+    @classmethod
+    def read_batch(cls, info_dicts) -> dict[str, torch.Tensor]:
+        """The entries of several envs' info dicts, one row each (shape ``(n, 1)``): what
+        ``__call__`` writes for each, stacked (``HighwaySerialEnv`` reads its sub-envs at once)."""
+        crashed, speed, on_road = zip(*map(cls.values, info_dicts), strict=True)
+        return {
+            CRASHED: torch.tensor(crashed).reshape(-1, 1),
+            SPEED: torch.tensor(speed).reshape(-1, 1),
+            ON_ROAD: torch.tensor(on_road).reshape(-1, 1),
+        }
 
     @property
     def info_spec(self) -> Composite:
