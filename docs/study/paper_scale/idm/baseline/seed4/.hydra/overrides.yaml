@@ -1,0 +1,7 @@
+- experiment=baseline
+- env=highway
+- budget=paper
+- env.num_envs=10
+- greedy_eval.interval_frames=5000
+- seed=4
+- progress_bar=false
