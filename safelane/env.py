@@ -28,6 +28,7 @@ from safelane.transforms import (  # noqa: E402
     EpisodeStatistics,
     HighwayInfoReader,
     NormalizeKinematics,
+    PartialResetActionMask,
     SafetyFeatures,
 )
 from safelane.transforms.keys import OBSERVATION  # noqa: E402
@@ -169,8 +170,8 @@ def make_transforms(
         shield = SHIELDS.build(
             shield_cfg, lanes_count=lanes, num_actions=num_actions(env_cfg["actions"])
         )
-        # ActionMask: the env's random actions (the collector's warm-up) respect the mask too
-        transforms += [shield, ActionMask(mask_key=shield.action_mask_key)]
+        # the env's random actions (the collector's warm-up) respect the mask too, on batched envs
+        transforms += [shield, PartialResetActionMask(mask_key=shield.action_mask_key)]
     scales = env_cfg.get("observation_scales")
     if scales is None:  # a config from before the scales were part of it (y scaled by lanes_count)
         raise ValueError(

@@ -114,3 +114,52 @@ def test_live_no_masked_action_is_ever_taken(compose_config, actions):
         assert not (taken & ~allowed).any(), "a masked action was taken"
         masked += int((~allowed).sum())
     assert masked > 20, "the scenario is meant to make the shield mask actions"
+
+
+def test_batched_warm_up_takes_no_masked_action(compose_config):
+    """The training collector's random warm-up on 8 shielded sub-envs that end their episodes
+    at different times (partial resets; without braking they crash): every action taken is allowed by its step's mask (after
+    a partial reset TorchRL's own ``ActionMask`` gave the sub-envs not reset a stale mask, and the
+    warm-up took masked actions: an infinite ``DQNLoss``)."""
+    from safelane.trainer import make_collector, make_parts
+
+    cfg = compose_config(
+        "experiment=smoke",
+        "shield=ttc",
+        "env.num_envs=8",
+        "env.vehicles_count=30",
+        "env.vehicles_density=2.0",
+        "env.longitudinal=fixed",
+        "budget.total_frames=800",
+        "budget.frames_per_batch=80",
+        "budget.init_random_frames=800",
+    )
+    parts = make_parts(cfg)
+    torch.manual_seed(0)
+    parts.env.set_seed(0)
+    collector = make_collector(parts, cfg.budget, 0)
+    try:
+        batches = list(collector)
+    finally:
+        collector.shutdown()
+        parts.eval_env.close()
+    data = torch.cat([batch.reshape(-1) for batch in batches])
+    taken, allowed = data["action"].bool(), data["action_mask"]
+    done = torch.stack([batch["next", "done"].squeeze(-1) for batch in batches])  # [batch, env, t]
+    partial = (done.any(1) & ~done.all(1)).sum()
+    assert partial > 10, "the scenario is meant to reset some sub-envs while others go on"
+    assert int((~allowed).sum()) > 50, "the scenario is meant to make the shield mask actions"
+    assert not (taken & ~allowed).any(), "a warm-up action was one its step's mask forbids"
+
+
+def test_partial_reset_action_mask_docstring_example_runs():
+    """The transform's example: after a partial reset only the reset sub-env takes the reset's
+    mask."""
+    import doctest
+
+    from safelane.transforms import shield
+
+    finder, runner = doctest.DocTestFinder(), doctest.DocTestRunner(verbose=False)
+    for test in finder.find(shield.PartialResetActionMask, "PartialResetActionMask"):
+        runner.run(test)
+    assert runner.tries > 5 and runner.failures == 0

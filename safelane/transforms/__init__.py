@@ -25,7 +25,7 @@ from safelane.transforms.safety_features import (
     time_headway,
     time_to_collision,
 )
-from safelane.transforms.shield import SafetyShield
+from safelane.transforms.shield import PartialResetActionMask, SafetyShield
 
 __all__ = [
     "AdaptiveSafetyReward",
@@ -34,6 +34,7 @@ __all__ = [
     "KINEMATICS_FEATURES",
     "KINEMATICS_OBSERVATION",
     "NormalizeKinematics",
+    "PartialResetActionMask",
     "REWARD_TERM_KEYS",
     "SAFETY_FEATURE_KEYS",
     "SafetyFeatures",

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Binary, Composite
-from torchrl.envs import Transform
+from torchrl.envs import ActionMask, Transform
 
 from safelane.transforms._common import check_number
 from safelane.transforms.actions import FASTER, LANE_LEFT, LANE_RIGHT
@@ -44,8 +44,9 @@ class SafetyShield(Transform):
     for every lane its body overlaps, as in :class:`~safelane.transforms.SafetyFeatures`. Give the
     mask to TorchRL's ``QValueActor(action_mask_key=...)`` and ``EGreedyModule(action_mask_key=...)``
     (SafeLane's agent does so when the env has a shield): the greedy policy, exploration and the
-    double-DQN target's argmax then respect it; follow it with TorchRL's ``ActionMask`` so that
-    the env's random actions (a collector's warm-up) respect it too. Append it before the
+    double-DQN target's argmax then respect it; follow it with :class:`PartialResetActionMask`
+    (TorchRL's ``ActionMask``, right on batched envs) so that the env's random actions (a
+    collector's warm-up) respect it too. Append it before the
     observation is normalised (it needs metres and m/s).
 
     Examples:
@@ -174,3 +175,59 @@ class SafetyShield(Transform):
             device=observation_spec.device,
         )
         return observation_spec
+
+
+class PartialResetActionMask(ActionMask):
+    """TorchRL's ``ActionMask`` (the env's action spec takes the step's ``action_mask``, so the
+    env's random actions respect it), right after a partial reset of a batched env.
+
+    ``ActionMask._reset`` gives the spec the mask of the whole reset TensorDict, but after a
+    partial reset (some sub-envs of a ``SerialEnv`` done) the rows of the sub-envs that were not
+    reset hold stale masks, and a collector's warm-up (``env.rand_action``) then took actions that
+    their own step's mask forbids: measured on 1,000 warm-up frames from 10 shielded highway envs,
+    0-15 such rows depending on the seed. ``DQNLoss`` values a masked action at the dtype's minimum,
+    so one such row in a batch made the loss infinite. Here only the reset sub-envs take the reset's
+    mask; the others keep their last step's. TorchRL has no option for it (0.14), hence this
+    subclass.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Binary, Composite, OneHot, Unbounded
+        >>> from torchrl.envs import EnvBase, TransformedEnv
+        >>> class TwoEnvs(EnvBase):  # the mask is the reset count: reset rows only change
+        ...     def __init__(self):
+        ...         super().__init__(batch_size=[2])
+        ...         self.action_spec = OneHot(3, shape=(2, 3))
+        ...         self.observation_spec = Composite(
+        ...             action_mask=Binary(3, shape=(2, 3), dtype=torch.bool), shape=(2,))
+        ...         self.reward_spec = Unbounded(shape=(2, 1))
+        ...         self.masks = torch.tensor([[True, True, True], [True, True, False]])
+        ...     def _reset(self, td):
+        ...         return TensorDict(action_mask=self.masks.clone(), batch_size=[2])
+        ...     def _step(self, td):
+        ...         self.masks = torch.tensor([[True, True, False], [False, True, True]])
+        ...         return TensorDict(action_mask=self.masks.clone(), reward=torch.zeros(2, 1),
+        ...                           done=torch.zeros(2, 1, dtype=torch.bool), batch_size=[2])
+        ...     def _set_seed(self, seed):
+        ...         pass
+        >>> env = TransformedEnv(TwoEnvs(), PartialResetActionMask())
+        >>> td = env.step(env.rand_action(env.reset()))
+        >>> env.base_env.masks = torch.ones(2, 3, dtype=torch.bool)  # what a reset gives now
+        >>> _ = env.reset(TensorDict(_reset=torch.tensor([[True], [False]]), batch_size=[2]))
+        >>> env.action_spec.mask  # sub-env 1 was not reset: its step's mask, not the reset's
+        tensor([[ True,  True,  True],
+                [False,  True,  True]])
+    """
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        mask = tensordict_reset.get(self.in_keys[1])
+        current = self.action_spec.mask
+        reset = None if tensordict is None else tensordict.get("_reset", None)
+        if reset is not None and current is not None and current.shape == mask.shape:
+            reset = reset.reshape(*mask.shape[:-1], 1).to(mask.device)
+            mask = torch.where(reset, mask, current.to(mask.device))
+        self.action_spec.update_mask(mask.to(self.action_spec.device))
+        return tensordict_reset
