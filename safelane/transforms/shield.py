@@ -195,7 +195,7 @@ class PartialResetActionMask(ActionMask):
         >>> from tensordict import TensorDict
         >>> from torchrl.data import Binary, Composite, OneHot, Unbounded
         >>> from torchrl.envs import EnvBase, TransformedEnv
-        >>> class TwoEnvs(EnvBase):  # the mask is the reset count: reset rows only change
+        >>> class TwoEnvs(EnvBase):  # two sub-envs; a step and a reset each write their masks
         ...     def __init__(self):
         ...         super().__init__(batch_size=[2])
         ...         self.action_spec = OneHot(3, shape=(2, 3))
