@@ -1,0 +1,3 @@
+- experiment=shielded_attention
+- seed=4
+- progress_bar=false
