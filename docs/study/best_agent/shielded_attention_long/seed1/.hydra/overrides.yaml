@@ -1,0 +1,3 @@
+- experiment=shielded_attention_long
+- seed=1
+- progress_bar=false
