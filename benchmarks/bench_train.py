@@ -3,6 +3,7 @@
     python benchmarks/bench_train.py                      # highway-fast-v0, full model
     python benchmarks/bench_train.py --frames 2000 --runs 3 env=highway
     python benchmarks/bench_train.py --num-envs 5        # also batched collection (env.num_envs=5)
+    python benchmarks/bench_train.py --frames 25000 --stock-frames 1500 --num-envs 50
 
 Prints medians over ``--runs`` runs, each with the stock and the fast simulation backend
 (``env.fast_sim``), of: highway-env's ``gym.step`` with random actions, SafeLane's TorchRL env
@@ -11,7 +12,10 @@ Prints medians over ``--runs`` runs, each with the stock and the fast simulation
 (``pip install -e ".[peers]"``), also the peer's training: highway-env's published SB3 DQN recipe
 (``benchmarks/peer_sb3.py``) on the same env id with its default config, ``--frames`` steps of
 ``model.learn``. With ``--num-envs N``, also the TorchRL env and the loop collecting from N
-simulations at once (fast simulation). The last lines give the issue's ratios: the (batched) fast
+simulations at once (fast simulation). ``--stock-frames M`` measures the stock simulation's
+rows on ``M`` frames instead (the stock simulation is ~10-30x slower, so a long run of the fast
+rows, e.g. one whose budget compiles the update, ``agent.compile: auto``, stays affordable); the
+issue's target ratio, the loop over the SB3 recipe, compares fast rows only. The last lines give the issue's ratios: the (batched) fast
 loop over the stock single-env loop, over its own TorchRL env, and over the SB3 recipe. The
 measurements are interleaved so that load from other processes hits them
 alike; compare the ratios.
@@ -86,6 +90,12 @@ def main() -> None:
     parser.add_argument("--frames", type=positive_int, default=1500, help="frames per measurement")
     parser.add_argument("--runs", type=positive_int, default=3)
     parser.add_argument(
+        "--stock-frames",
+        type=positive_int,
+        default=None,
+        help="frames per measurement of the stock simulation's rows (default: --frames)",
+    )
+    parser.add_argument(
         "--num-envs",
         type=positive_int,
         default=1,
@@ -104,8 +114,19 @@ def main() -> None:
     ]
     with initialize_config_dir(CONF, version_base="1.3"):
         cfg = compose("config", overrides=overrides)
+        stock_frames = args.stock_frames or args.frames
+        stock_cfg = compose(
+            "config",
+            overrides=[
+                *overrides,
+                f"budget.total_frames={stock_frames}",
+                f"greedy_eval.interval_frames={10 * stock_frames}",
+                f"checkpoint.interval_frames={10 * stock_frames}",
+            ],
+        )
     try:  # as train.py would: train() itself assumes a checked config
         validate_train_config(cfg)
+        validate_train_config(stock_cfg)
         if args.num_envs > 1:
             validate_train_config(with_num_envs(cfg, args.num_envs))
     except ConfigError as error:
@@ -126,13 +147,17 @@ def main() -> None:
             measures[f"{measure}, {batched}"] = measures[measure]
     for run in range(args.runs):
         for (measure, backend), values in results.items():
-            config = with_backend(cfg, backends[backend])
+            fast = backends[backend]
+            config = with_backend(cfg if fast else stock_cfg, fast)
             if measure.endswith(batched) and args.num_envs > 1:
                 config = with_num_envs(config, args.num_envs)
-            values.append(measures[measure](config, args.frames, run))
+            values.append(measures[measure](config, args.frames if fast else stock_frames, run))
     raw = statistics.median(results[("gym env.step", "stock")])
+    frames = f"{args.frames} frames" + (
+        f" ({stock_frames} for the stock rows)" if stock_frames != args.frames else ""
+    )
     print(
-        f"\n{cfg.env.id}, {args.frames} frames x {args.runs} runs, "
+        f"\n{cfg.env.id}, {frames} x {args.runs} runs, "
         f"{cfg.budget.updates_per_batch} updates per {cfg.budget.frames_per_batch} frames"
     )
     print("| what | simulation | median frames/s | runs | ratio to stock gym env.step |")
