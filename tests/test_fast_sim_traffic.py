@@ -278,3 +278,68 @@ def test_the_pair_sweep_keeps_exactly_the_pairs_of_the_full_pre_check():
         start += count
     assert got == want
     assert sum(len(p) for p in want.values()) > 20
+
+
+def _aborts_one_by_one(t, data, changing, target, in_order=True):
+    """The stock loop's aborts, one changing vehicle at a time (``in_order=False``: every
+    vehicle judged on the last substep's targets alone, ignoring the aborts before it)."""
+    cls = traffic.FastIDMVehicle
+    two_sqrt_ab = 2 * np.sqrt(-cls.COMFORT_ACC_MAX * cls.COMFORT_ACC_MIN)
+    idx = np.arange(t.x.size)
+    before = t.target
+    decided = target.copy()
+    for k in changing.tolist():
+        goal = before[k]
+        seen = np.where(idx < k, target if in_order else decided, before)
+        js = np.flatnonzero((t.road == t.road[k]) & (seen == goal) & (t.lane != goal) & (idx != k))
+        if not js.size:
+            continue
+        sx = t.lanes.sx[t.lane[k]]
+        d = (t.x[js] - sx) - (t.x[k] - sx)
+        sp, ce, sne = t.speed[k], data.cos[k], data.sin[k]
+        a = sp * ce - t.speed[js] * data.cos[js]
+        b = sp * sne - t.speed[js] * data.sin[js]
+        ones = np.ones(js.size)
+        dv = traffic.substep._row_dot(a, b, ce * ones, sne * ones)
+        d_star = cls.DISTANCE_WANTED + sp * cls.TIME_WANTED + sp * dv / two_sqrt_ab
+        if ((d > 0) & (d < d_star)).any():
+            target[k] = t.lane[k]
+
+
+@pytest.mark.skipif(traffic.substep._row_dot is None, reason="no exact row dot on this CPU")
+def test_lane_change_aborts_at_once_are_the_one_by_one_aborts():
+    """Dense random lane changes on 3 roads: the pairwise aborts give the targets of the
+    vehicle-by-vehicle loop, including where an earlier abort spares a later vehicle."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(7)
+    lanes = SimpleNamespace(sx=np.array([0.0, -3.5, 2.25, 10.0]))
+    order_mattered = 0
+    for _ in range(300):
+        n = int(rng.integers(2, 60))
+        road = np.sort(rng.integers(0, 3, n))
+        lane = rng.integers(0, 4, n)
+        before = np.where(rng.random(n) < 0.5, rng.integers(0, 4, n), lane)
+        heading = rng.normal(0.0, 0.05, n)
+        t = SimpleNamespace(
+            road=road,
+            lane=lane,
+            target=before,
+            x=rng.uniform(0.0, 80.0, n),
+            speed=rng.uniform(15.0, 30.0, n),
+            lanes=lanes,
+        )
+        data = SimpleNamespace(cos=np.cos(heading), sin=np.sin(heading))
+        target = before.copy()  # this substep's MOBIL decisions, for vehicles on their target
+        mobil = (before == lane) & (rng.random(n) < 0.3)
+        target[mobil] = rng.integers(0, 4, int(mobil.sum()))
+        changing = np.flatnonzero(lane != before)
+        expected = target.copy()
+        _aborts_one_by_one(t, data, changing, expected)
+        unordered = target.copy()
+        _aborts_one_by_one(t, data, changing, unordered, in_order=False)
+        order_mattered += int((unordered != expected).any())
+        got = target.copy()
+        traffic._abort_lane_changes(t, data, changing, got)
+        np.testing.assert_array_equal(got, expected)
+    assert order_mattered > 0  # the cases where the order of the loop decides were met

@@ -468,29 +468,52 @@ def _act(t: _Traffic) -> None:
 
 
 def _abort_lane_changes(t: _Traffic, data: _Kinematic, changing, target) -> None:
+    """The stock loop's aborts (``IDMVehicle.change_lane_policy``), vehicle after vehicle in list
+    order: ``k`` aborts (its target back to its lane) when a vehicle ``j`` of its road, not on
+    ``k``'s goal lane, is seen changing into it (``j``'s target: this substep's for ``j < k``,
+    already decided, else the last substep's) ahead of ``k`` within IDM's desired gap.
+
+    Every pair at once, then the order: an abort sets ``j``'s target to its own lane, so ``j``
+    is no longer seen changing into ``k``'s goal; only such pairs (``j < k``, ``j`` aborted)
+    are dropped, walking the pairs by ``k``. The same floats, elementwise, as one ``k`` at a time.
+    """
     cls = FastIDMVehicle
-    row_dot = substep._row_dot
-    two_sqrt_ab = 2 * math.sqrt(-cls.COMFORT_ACC_MAX * cls.COMFORT_ACC_MIN)
-    idx = np.arange(t.x.size)
     before = t.target  # the targets of the last substep
-    for k in changing.tolist():
-        goal = before[k]
-        seen = np.where(idx < k, target, before)
-        js = np.flatnonzero((t.road == t.road[k]) & (seen == goal) & (t.lane != goal) & (idx != k))
-        if not js.size:
-            continue
-        sx = t.lanes.sx[t.lane[k]]
-        d = (t.x[js] - sx) - (t.x[k] - sx)
-        sp = t.speed[k]
-        ce = data.cos[k]
-        sne = data.sin[k]
-        a = sp * ce - t.speed[js] * data.cos[js]
-        b = sp * sne - t.speed[js] * data.sin[js]
-        ones = np.ones(js.size)
-        dv = row_dot(a, b, ce * ones, sne * ones)
-        d_star = cls.DISTANCE_WANTED + sp * cls.TIME_WANTED + sp * dv / two_sqrt_ab
-        if ((d > 0) & (d < d_star)).any():
-            target[k] = t.lane[k]
+    # Only a vehicle heading off its lane (by either target) can be seen changing into a goal.
+    heading_off = np.flatnonzero((before != t.lane) | (target != t.lane))
+    goal = before[changing][:, None]
+    k = changing[:, None]
+    j = heading_off[None, :]
+    seen = np.where(j < k, target[heading_off][None, :], before[heading_off][None, :])
+    pair = (
+        (t.road[heading_off][None, :] == t.road[changing][:, None])
+        & (seen == goal)
+        & (t.lane[heading_off][None, :] != goal)
+        & (j != k)
+    )
+    ci, hi = np.nonzero(pair)  # by k, then j
+    if not ci.size:
+        return
+    ks = changing[ci]
+    js = heading_off[hi]
+    sx = t.lanes.sx[t.lane[ks]]
+    d = (t.x[js] - sx) - (t.x[ks] - sx)
+    sp = t.speed[ks]
+    ce = data.cos[ks]
+    sne = data.sin[ks]
+    a = sp * ce - t.speed[js] * data.cos[js]
+    b = sp * sne - t.speed[js] * data.sin[js]
+    dv = substep._row_dot(a, b, ce, sne)
+    two_sqrt_ab = 2 * math.sqrt(-cls.COMFORT_ACC_MAX * cls.COMFORT_ACC_MIN)
+    d_star = cls.DISTANCE_WANTED + sp * cls.TIME_WANTED + sp * dv / two_sqrt_ab
+    close = (d > 0) & (d < d_star)
+    aborted: set[int] = set()
+    for kk, jj in zip(ks[close].tolist(), js[close].tolist(), strict=True):
+        if kk not in aborted and not (jj < kk and jj in aborted):
+            aborted.add(kk)
+    if aborted:
+        rows = np.fromiter(sorted(aborted), dtype=np.int64)
+        target[rows] = t.lane[rows]
 
 
 def _scalar_act(t: _Traffic, k: int) -> tuple[float, float]:
