@@ -30,6 +30,7 @@ import warnings
 import gymnasium as gym
 import highway_env
 import numpy as np
+from highway_env.envs.common.action import DiscreteMetaAction
 from highway_env.envs.common.observation import KinematicObservation
 from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
 from highway_env.road.road import Road, RoadNetwork
@@ -137,6 +138,13 @@ class _FastSimMixin:
 
     def _start_simulation(self, action) -> None:
         if action is not None and not self.config["manual_control"]:
+            action_type = self.action_type
+            if type(action_type) is DiscreteMetaAction:
+                ego = action_type.controlled_vehicle
+                if type(ego) in LANE_DECIDER_TYPES:
+                    # the frame's road.act() runs the rest of ego.act(action) (see the registry)
+                    ego.decide(action_type.actions[int(action)])
+                    return
             # the stock loop's frame 0 (steps % frames == 0); the ego only decides here, so its
             # neighbour queries may use the road's lane index
             road = self.road
@@ -153,6 +161,20 @@ class _FastSimMixin:
             self.road.step(dt)
         self.steps += frames
         self.enable_auto_render = False
+
+
+#: Ego classes whose ``act(meta_action)`` changes what ``decide(meta_action)`` changes, then
+#: sets an action computed from the vehicle's state alone. In the stock loop's frame 0,
+#: ``action_type.act(action)`` is followed by ``road.act()``, which calls the ego's ``act()``
+#: on the same state and overwrites that action: the fast env runs only ``decide`` there.
+LANE_DECIDER_TYPES: set[type] = set()
+
+
+def register_lane_decider_type(cls: type) -> type:
+    """Declare that ``cls.act(meta_action)`` is ``cls.decide(meta_action)`` plus an action
+    (``self.action``) that depends on the vehicle's state alone and changes nothing else."""
+    LANE_DECIDER_TYPES.add(cls)
+    return cls
 
 
 _NOT_PENDING = object()

@@ -22,6 +22,7 @@ import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.graphics import VehicleGraphics
 
+from safelane.sim.fast import register_lane_decider_type
 from safelane.sim.road import register_index_safe_type
 from safelane.sim.substep import register_vector_type
 from safelane.sim.traffic import register_idm_row_type
@@ -64,6 +65,19 @@ class _LaneDecisionMixin(_EgoColour):
     (MOBIL is off: ``enable_lane_change = False``)."""
 
     def act(self, action: dict | str = None):
+        self._lane_decision(action)
+        super().act()
+
+    def decide(self, action: dict | str = None) -> None:
+        """``act(action)`` without the action it computes (steering, acceleration): the target
+        lane it sets (the agent's decision, then ``IDMVehicle.act``'s ``follow_road`` and MOBIL)."""
+        self._lane_decision(action)
+        if not self.crashed:
+            self.follow_road()
+            if self.enable_lane_change:
+                self.change_lane_policy()
+
+    def _lane_decision(self, action) -> None:
         if isinstance(action, str) and not self.crashed:
             self.follow_road()
             if action in ("LANE_LEFT", "LANE_RIGHT"):
@@ -73,7 +87,6 @@ class _LaneDecisionMixin(_EgoColour):
                 target_lane_index = (_from, _to, np.clip(_id + step, 0, last))
                 if self.road.network.get_lane(target_lane_index).is_reachable_from(self.position):
                     self.target_lane_index = target_lane_index
-        super().act()
 
 
 class LaneDecisionIDMVehicle(_LaneDecisionMixin, IDMVehicle):
@@ -89,6 +102,8 @@ register_index_safe_type(FastLaneDecisionIDMVehicle)  # act() moves nothing, edi
 register_vector_type(FastLaneDecisionIDMVehicle)
 # act(None) is FastIDMVehicle.act with MOBIL off (enable_lane_change = False)
 register_idm_row_type(FastLaneDecisionIDMVehicle)
+# act(meta_action) is decide(meta_action) plus its steering and acceleration (from its state)
+register_lane_decider_type(FastLaneDecisionIDMVehicle)
 
 
 class IDMMobilEgo(_EgoColour, IDMVehicle):

@@ -73,10 +73,26 @@ def register_idm_row_type(cls: type) -> type:
     """Declare that ``cls.act()`` with no action is ``FastIDMVehicle.act`` (e.g. an ego whose
     ``act(action)`` only sets its target lane before calling it)."""
     IDM_ROW_TYPES.add(cls)
+    _ROW_KIND.clear()
+    _ROW_CLASS.clear()
     return cls
 
 
 _ROW_KIND: dict[type, str | None] = {}
+#: class -> ``(is an IDM row, its step constants but the timer)``, or None: not supported
+_ROW_CLASS: dict[type, tuple | None] = {}
+#: class constants that a vehicle must not override on itself (its ``__dict__``)
+_INSTANCE_OVERRIDES = _IDM_CONSTANTS | _STEP_CONSTANTS
+
+
+def _row_class(v) -> tuple | None:
+    """:data:`_ROW_CLASS` of ``type(v)``, filled on first sight."""
+    cls = type(v)
+    if cls not in _ROW_CLASS:
+        kind = _row_kind(cls)
+        ok = kind is not None and has_stock_kinematics(v)
+        _ROW_CLASS[cls] = (kind == "idm", _step_consts(cls)[1:]) if ok else None
+    return _ROW_CLASS[cls]
 
 
 def _row_kind(cls: type) -> str | None:
@@ -179,13 +195,15 @@ def _road_arrays(road):
     ):
         return None
     rank = lanes.rank
+    objs = lanes.objs
+    row_class = _ROW_CLASS
     rows = []
     for v in road.vehicles:
-        kind = _row_kind(type(v))
-        if kind is None or not has_stock_kinematics(v):
+        info = row_class[type(v)] if type(v) in row_class else _row_class(v)
+        if info is None:
             return None
         d = v.__dict__
-        if not (_IDM_CONSTANTS.isdisjoint(d) and _STEP_CONSTANTS.isdisjoint(d)):
+        if not _INSTANCE_OVERRIDES.isdisjoint(d):
             return None
         impact = v.impact
         if impact is not None and not (
@@ -196,12 +214,12 @@ def _road_arrays(road):
             return None
         j = rank.get(v.lane_index)
         t = rank.get(v.target_lane_index)
-        if j is None or t is None or v.lane is not lanes.objs[j]:
+        if j is None or t is None or v.lane is not objs[j]:
             return None
         p = v.position
         if not (isinstance(p, np.ndarray) and p.shape == (2,) and p.dtype == np.float64):
             return None
-        idm = kind == "idm"
+        idm, step_consts = info
         lane_change = idm and bool(v.enable_lane_change)
         if lane_change and v.route and v.route[0][2] is not None:
             return None
@@ -221,7 +239,7 @@ def _road_arrays(road):
                 t,
                 v.diagonal,
                 v.WIDTH / 2,
-                *_step_consts(type(v))[1:],
+                *step_consts,
                 impact is not None,
                 0.0 if impact is None else impact[0],
                 0.0 if impact is None else impact[1],
