@@ -2,13 +2,15 @@
 
 Usage::
 
-    python benchmarks/bench_env.py [--runs 3] [--steps 30] [--scenarios v0,v0-lateral,fast-v0,v0-80,v0-120]
+    python benchmarks/bench_env.py [--runs 3] [--steps 30] [--scenarios v0,v0-lateral,v0-idm,fast-v0,v0-80,v0-120]
     python benchmarks/bench_env.py --batched 16     # also N fast envs stepped as one array program
     python benchmarks/bench_env.py --resets 20      # also seeded resets/s
 
 Each run resets both envs with the same seed and plays the same random actions (restarting the
 episode when it ends). The stock and fast runs of a scenario alternate, so that background load
 affects both alike. Medians over runs are printed as a Markdown table with the ratio fast/stock.
+``v0-idm`` is the env that ``env=highway`` trains on: the 3 lateral actions and an ego that drives
+its speed with IDM (``env.longitudinal: idm``).
 With ``--batched N``, also ``N`` fast envs whose roads step together
 (:func:`safelane.sim.simulate_together`, what ``env.num_envs=N`` runs), as env steps/s over all of
 them, and its ratio to stock. With ``--resets N``, also seeded resets/s (``N`` per run): stock, fast,
@@ -36,19 +38,25 @@ from safelane.cli import positive_int
 from safelane.sim import fast_sim_exact, make_highway, scene, simulate_together
 
 LATERAL = {"type": "DiscreteMetaAction", "longitudinal": False}
+#: scenarios whose ego drives its speed with IDM (``env.longitudinal: idm``, what ``env=highway``
+#: trains with) towards this desired speed (``env.idm_target_speed``)
+IDM_EGO = {"v0-idm": 30.0}
 
 # key -> (label, env id, config, steps multiplier: cheap scenarios get more steps)
 SCENARIOS: dict[str, tuple[str, str, dict, float]] = {
     "v0": ("highway-v0 (5 actions)", "highway-v0", {}, 1.0),
     "v0-lateral": ("highway-v0 (3 lateral actions)", "highway-v0", {"action": LATERAL}, 1.0),
+    "v0-idm": ("highway-v0 (3 lateral actions, IDM ego)", "highway-v0", {"action": LATERAL}, 1.0),
     "fast-v0": ("highway-fast-v0", "highway-fast-v0", {}, 8.0),
     "v0-80": ("highway-v0, 80 vehicles", "highway-v0", {"vehicles_count": 80}, 0.5),
     "v0-120": ("highway-v0, 120 vehicles", "highway-v0", {"vehicles_count": 120}, 0.35),
 }
 
 
-def steps_per_second(env_id: str, config: dict, fast: bool, steps: int, seed: int) -> float:
-    env = make_highway(env_id, config, fast_sim=fast)
+def steps_per_second(
+    env_id: str, config: dict, fast: bool, steps: int, seed: int, idm: float | None = None
+) -> float:
+    env = make_highway(env_id, config, fast_sim=fast, idm_target_speed=idm)
     env.reset(seed=seed)
     n_actions = int(env.action_space.n)
     rng = np.random.default_rng(seed)
@@ -64,9 +72,11 @@ def steps_per_second(env_id: str, config: dict, fast: bool, steps: int, seed: in
     return steps / elapsed
 
 
-def batched_steps_per_second(env_id: str, config: dict, n: int, steps: int, seed: int) -> float:
+def batched_steps_per_second(
+    env_id: str, config: dict, n: int, steps: int, seed: int, idm: float | None = None
+) -> float:
     """Env steps/s of ``n`` fast envs stepped together (``steps`` batched steps; resets untimed)."""
-    envs = [make_highway(env_id, config, fast_sim=True) for _ in range(n)]
+    envs = [make_highway(env_id, config, fast_sim=True, idm_target_speed=idm) for _ in range(n)]
     for k, env in enumerate(envs):
         env.reset(seed=seed * 1000 + k)
     n_actions = int(envs[0].action_space.n)
@@ -150,12 +160,13 @@ def main(argv: list[str] | None = None) -> int:
         label, env_id, config, mult = SCENARIOS[name]
         steps = max(3, round(args.steps * mult))
         stock, fast, batched = [], [], []
+        idm = IDM_EGO.get(name)
         for run in range(args.runs):
-            stock.append(steps_per_second(env_id, config, False, steps, seed=run))
-            fast.append(steps_per_second(env_id, config, True, steps, seed=run))
+            stock.append(steps_per_second(env_id, config, False, steps, seed=run, idm=idm))
+            fast.append(steps_per_second(env_id, config, True, steps, seed=run, idm=idm))
             if args.batched:
                 batched.append(
-                    batched_steps_per_second(env_id, config, args.batched, steps, seed=run)
+                    batched_steps_per_second(env_id, config, args.batched, steps, seed=run, idm=idm)
                 )
         s, f = statistics.median(stock), statistics.median(fast)
         b = statistics.median(batched) if batched else None
