@@ -122,6 +122,31 @@ def test_a_linear_output_head_is_allowed():
     assert net(scene(2)).shape == (2, ACTIONS)
 
 
+def test_a_dueling_head_splits_q_into_value_and_mean_free_advantages():
+    torch.manual_seed(0)
+    net = EgoAttentionQNetwork((VEHICLES, FEATURES), ACTIONS, dueling=True)
+    obs = scene(6)
+    q = net(obs)
+    features = net._attend(obs, need_weights=False)[0]
+    advantages = net.output(features)
+    torch.testing.assert_close(q.mean(dim=-1, keepdim=True), net.value(features))
+    torch.testing.assert_close(
+        q - q.mean(dim=-1, keepdim=True), advantages - advantages.mean(-1, True)
+    )
+    # both heads learn: a loss on one action's Q reaches the value and the advantage layers
+    q[:, 0].sum().backward()
+    assert net.value[0].weight.grad.abs().sum() > 0 and net.output[0].weight.grad.abs().sum() > 0
+    plain = EgoAttentionQNetwork((VEHICLES, FEATURES), ACTIONS)
+    assert plain.value is None and "value" not in str(list(plain.state_dict()))
+
+
+def test_the_dueling_switch_is_checked(compose_config):
+    cfg = compose_config("agent/network=attention", "agent.network.dueling=1")
+    with pytest.raises(ConfigError, match=r"^agent.network.dueling=1 is out of range"):
+        validate_train_config(cfg)
+    validate_train_config(compose_config("agent/network=attention", "agent.network.dueling=true"))
+
+
 def test_the_config_defaults_are_the_constructors_and_rl_agents(compose_config):
     network = compose_config("agent/network=attention").agent.network
     assert network.kind == "ego_attention"

@@ -46,6 +46,9 @@ class EgoAttentionQNetwork(torch.nn.Module):
     MLP (``output_sizes``, ReLU) and a linear layer give the Q-values. The result does not depend
     on the order of the other vehicles. Defaults: rl-agents' ``ego_attention.json``.
 
+    With ``dueling`` (Wang et al., *Dueling Network Architectures*), that MLP gives the actions'
+    advantages and a second one of the same sizes the state's value: ``Q = V + A - mean(A)``.
+
     Input ``(*batch, vehicles, features)``, any batch shape; output ``(*batch, num_actions)``.
 
     Examples:
@@ -68,6 +71,7 @@ class EgoAttentionQNetwork(torch.nn.Module):
         heads: int = 2,
         feature_size: int = 64,
         output_sizes: Sequence[int] = (64, 64),
+        dueling: bool = False,
     ):
         super().__init__()
         shape = tuple(observation_shape)
@@ -108,11 +112,23 @@ class EgoAttentionQNetwork(torch.nn.Module):
         self.attention = torch.nn.MultiheadAttention(
             feature_size, heads, bias=False, batch_first=True
         )
+        if not isinstance(dueling, bool):
+            raise ValueError(f"dueling={dueling!r} is out of range: must be true or false")
         self.output = MLP(
             in_features=feature_size,
             out_features=num_actions,
             num_cells=output,
             activation_class=torch.nn.ReLU,
+        )
+        self.value = (
+            MLP(
+                in_features=feature_size,
+                out_features=1,
+                num_cells=output,
+                activation_class=torch.nn.ReLU,
+            )
+            if dueling
+            else None
         )
 
     def _attend(
@@ -140,7 +156,11 @@ class EgoAttentionQNetwork(torch.nn.Module):
         return out, weights
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        return self.output(self._attend(observation, need_weights=False)[0])
+        features = self._attend(observation, need_weights=False)[0]
+        q = self.output(features)
+        if self.value is None:
+            return q
+        return self.value(features) + q - q.mean(dim=-1, keepdim=True)  # V + A - mean(A)
 
     @torch.no_grad()
     def attention_weights(self, observation: torch.Tensor) -> torch.Tensor:

@@ -6,3 +6,4 @@ embedding_sizes: [64, 64]  # the per-vehicle embedding's layers (ReLU after each
 heads: 2                   # attention heads; feature_size must be divisible by it
 feature_size: 64           # the attention's width (keys, values, query)
 output_sizes: [64, 64]     # the output MLP's hidden layers, then a linear layer to the Q-values
+dueling: false             # a value head beside the advantages: Q = V + A - mean(A) (Wang et al. 2016)
