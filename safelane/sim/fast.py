@@ -141,7 +141,7 @@ class _FastSimMixin:
             action_type = self.action_type
             if type(action_type) is DiscreteMetaAction:
                 ego = action_type.controlled_vehicle
-                if type(ego) in LANE_DECIDER_TYPES:
+                if type(ego) in traffic.LANE_DECIDER_TYPES:
                     # the frame's road.act() runs the rest of ego.act(action) (see the registry)
                     ego.decide(action_type.actions[int(action)])
                     return
@@ -161,20 +161,6 @@ class _FastSimMixin:
             self.road.step(dt)
         self.steps += frames
         self.enable_auto_render = False
-
-
-#: Ego classes whose ``act(meta_action)`` changes what ``decide(meta_action)`` changes, then
-#: sets an action computed from the vehicle's state alone. In the stock loop's frame 0,
-#: ``action_type.act(action)`` is followed by ``road.act()``, which calls the ego's ``act()``
-#: on the same state and overwrites that action: the fast env runs only ``decide`` there.
-LANE_DECIDER_TYPES: set[type] = set()
-
-
-def register_lane_decider_type(cls: type) -> type:
-    """Declare that ``cls.act(meta_action)`` is ``cls.decide(meta_action)`` plus an action
-    (``self.action``) that depends on the vehicle's state alone and changes nothing else."""
-    LANE_DECIDER_TYPES.add(cls)
-    return cls
 
 
 _NOT_PENDING = object()

@@ -22,10 +22,9 @@ import numpy as np
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.graphics import VehicleGraphics
 
-from safelane.sim.fast import register_lane_decider_type
 from safelane.sim.road import register_index_safe_type
 from safelane.sim.substep import register_vector_type
-from safelane.sim.traffic import register_idm_row_type
+from safelane.sim.traffic import register_idm_row_type, register_lane_decider_type
 from safelane.sim.vehicles import FastIDMVehicle, FastMDPVehicle
 
 __all__ = [

@@ -138,6 +138,6 @@ class FastKinematicObservation(KinematicObservation):
             )
         if self.order == "shuffled":
             self.env.np_random.shuffle(obs[1:])
-        # Flatten (the stock space's dtype without building the Box: 0.1 ms an observation)
+        # Flatten (the stock space's dtype without building its Box: ~70 µs an observation)
         stock_space = type(self).space is KinematicObservation.space
         return obs.astype(np.float32 if stock_space else self.space().dtype)

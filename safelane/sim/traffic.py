@@ -50,7 +50,15 @@ from safelane.sim.substep import (
 )
 from safelane.sim.vehicles import FastIDMVehicle, FastMDPVehicle, has_stock_kinematics
 
-__all__ = ["ENABLED", "IDM_ROW_TYPES", "SCALAR_ACT_TYPES", "register_idm_row_type", "simulate"]
+__all__ = [
+    "ENABLED",
+    "IDM_ROW_TYPES",
+    "LANE_DECIDER_TYPES",
+    "SCALAR_ACT_TYPES",
+    "register_idm_row_type",
+    "register_lane_decider_type",
+    "simulate",
+]
 
 #: Whether the fast environments run their substeps here (False: ``FastRoad`` substep by substep;
 #: the tests run both).
@@ -75,6 +83,20 @@ def register_idm_row_type(cls: type) -> type:
     IDM_ROW_TYPES.add(cls)
     _ROW_KIND.clear()
     _ROW_CLASS.clear()
+    return cls
+
+
+#: Ego classes whose ``act(meta_action)`` changes what ``decide(meta_action)`` changes, then
+#: sets an action computed from the vehicle's state alone. In the stock loop's frame 0,
+#: ``action_type.act(action)`` is followed by ``road.act()``, which calls the ego's ``act()``
+#: on the same state and overwrites that action: the fast env runs only ``decide`` there.
+LANE_DECIDER_TYPES: set[type] = set()
+
+
+def register_lane_decider_type(cls: type) -> type:
+    """Declare that ``cls.act(meta_action)`` is ``cls.decide(meta_action)`` plus an action
+    (``self.action``) that depends on the vehicle's state alone and changes nothing else."""
+    LANE_DECIDER_TYPES.add(cls)
     return cls
 
 
