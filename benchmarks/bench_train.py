@@ -103,27 +103,22 @@ def main() -> None:
     )
     parser.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. env=highway")
     args = parser.parse_args()
-    overrides = [
-        f"budget.total_frames={args.frames}",
-        f"greedy_eval.interval_frames={10 * args.frames}",
-        "greedy_eval.episodes=1",
-        f"checkpoint.interval_frames={10 * args.frames}",
-        "logger=none",
-        "progress_bar=false",
-        *args.overrides,
-    ]
+
+    def overrides(frames: int) -> list[str]:  # a run of `frames`, then the user's overrides
+        return [
+            f"budget.total_frames={frames}",
+            f"greedy_eval.interval_frames={10 * frames}",
+            "greedy_eval.episodes=1",
+            f"checkpoint.interval_frames={10 * frames}",
+            "logger=none",
+            "progress_bar=false",
+            *args.overrides,
+        ]
+
+    stock_frames = args.stock_frames or args.frames
     with initialize_config_dir(CONF, version_base="1.3"):
-        cfg = compose("config", overrides=overrides)
-        stock_frames = args.stock_frames or args.frames
-        stock_cfg = compose(
-            "config",
-            overrides=[
-                *overrides,
-                f"budget.total_frames={stock_frames}",
-                f"greedy_eval.interval_frames={10 * stock_frames}",
-                f"checkpoint.interval_frames={10 * stock_frames}",
-            ],
-        )
+        cfg = compose("config", overrides=overrides(args.frames))
+        stock_cfg = compose("config", overrides=overrides(stock_frames))
     try:  # as train.py would: train() itself assumes a checked config
         validate_train_config(cfg)
         validate_train_config(stock_cfg)
