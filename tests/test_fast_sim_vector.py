@@ -19,7 +19,7 @@ from highway_env import utils
 from highway_env.road.road import Road
 from test_fast_sim import LATERAL, compare
 
-from safelane.sim import fast_sim_exact, make_highway, substep, traffic
+from safelane.sim import fast_sim_exact, kernels, make_highway, substep, traffic
 from safelane.sim import road as sim_road
 
 # Only an unverified highway-env version skips these: the vectorised path must be exact on every
@@ -163,12 +163,16 @@ def stock_neighbour_scan(x, y, road, n_veh, lane):
     return answers
 
 
-def test_lane_neighbours_answer_the_stock_scan_on_random_roads(monkeypatch):
-    """``substep.lane_neighbours`` (one sort of the items by road and x, cumulative counts) gives
-    the stock scan's answers for every vehicle and lane: several roads in one call, objects after
-    the vehicles, exact ties of x, rounding ties (distinct x, the same x - sx), signed zeros and
-    non-finite positions."""
-    resorts = []  # the objects sorted again (3 keys): a rounding tie put them out of order
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "numpy"])
+def test_lane_neighbours_answer_the_stock_scan_on_random_roads(monkeypatch, compiled):
+    """``substep.lane_neighbours`` gives the stock scan's answers for every vehicle and lane:
+    several roads in one call (in any order), objects after the vehicles, exact ties of x,
+    rounding ties (distinct x, the same x - sx), signed zeros and non-finite positions; both the
+    compiled scan (numba) and the numpy one (one sort of the items by road and x, cumulative
+    counts)."""
+    assert kernels.ENABLED  # numba is a dependency: the compiled path must run here
+    monkeypatch.setattr(kernels, "ENABLED", compiled)
+    resorts = []  # numpy: the objects sorted again (3 keys): a rounding tie put them out of order
     lexsort = np.lexsort
     monkeypatch.setattr(np, "lexsort", lambda keys: resorts.append(len(keys) == 3) or lexsort(keys))
     rng = np.random.default_rng(11)
@@ -200,7 +204,8 @@ def test_lane_neighbours_answer_the_stock_scan_on_random_roads(monkeypatch):
             expected = stock_neighbour_scan(x, y, road, n_veh, lane)
             got = list(zip(front[j].tolist(), rear[j].tolist(), strict=True))
             assert got == expected, (trial, j)
-    assert any(resorts)  # the tie path ran
+    if not compiled:
+        assert any(resorts)  # the tie path ran
 
 
 def test_separation_filter_never_skips_a_stock_collision():

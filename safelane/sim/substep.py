@@ -68,7 +68,7 @@ import numpy as np
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark
 
-from safelane.sim import _exact
+from safelane.sim import _exact, kernels
 from safelane.sim.road import axis_info
 from safelane.sim.vehicles import (
     FastIDMVehicle,
@@ -420,7 +420,12 @@ def lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s):
     before it. One sort of the items by road and x gives both: s = x - sx never decreases along
     it (the rounding is monotone), so each lane's objects come in that order (by position where
     a rounding tie gives unequal x the same s: then sorted again), and a cumulative count along
-    it gives each query's count (``tests/test_fast_sim_*``: identical to the stock scans)."""
+    it gives each query's count (``tests/test_fast_sim_*``: identical to the stock scans).
+
+    Where numba imports (:data:`safelane.sim.kernels.ENABLED`) the compiled scan of
+    :func:`safelane.sim.kernels.lane_neighbours` answers instead (5-10x faster at 20 roads)."""
+    if kernels.ENABLED:
+        return kernels.lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s)
     k = sx.size
     n = x.size
     S = x[None, :] - sx[:, None]
