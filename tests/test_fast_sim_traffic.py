@@ -343,3 +343,40 @@ def test_lane_change_aborts_at_once_are_the_one_by_one_aborts():
         traffic._abort_lane_changes(t, data, changing, got)
         np.testing.assert_array_equal(got, expected)
     assert order_mattered > 0  # the cases where the order of the loop decides were met
+
+
+def test_compiled_collision_broad_phase_keeps_the_numpy_pairs(monkeypatch):
+    """``kernels.collision_candidates`` (numba) keeps the pairs the numpy broad phases keep, in
+    the stock order, on dense random roads: overlapping and touching vehicles, any heading,
+    standing and reversing vehicles, zero sizes, and a road with a non-finite value (left to the
+    stock code)."""
+    from types import SimpleNamespace
+
+    from safelane.sim import kernels
+
+    assert kernels.ENABLED  # numba is a dependency: the compiled path must run here
+    rng = np.random.default_rng(5)
+    kept = 0
+    for trial in range(300):
+        n = int(rng.integers(0, 70))
+        road = np.sort(rng.integers(0, 4, n))
+        heading = rng.normal(0.0, 0.1, n) if trial % 2 else rng.uniform(-np.pi, np.pi, n)
+        t = SimpleNamespace(
+            x=rng.uniform(0.0, 40.0 if trial % 3 else 400.0, n),
+            y=rng.integers(0, 4, n) * 4.0 + rng.normal(0.0, 0.8, n),
+            road=road,
+            speed=rng.uniform(-5.0, 35.0, n) * (rng.random(n) < 0.9),
+            heading=heading,
+            diagonal=np.full(n, np.hypot(5.0, 2.0)),
+            half_length=np.where(rng.random(n) < 0.05, 0.0, 2.5),
+            half_wid=np.full(n, 1.0),
+        )
+        if trial % 7 == 0 and n:
+            t.x[rng.integers(0, n)] = rng.choice([np.nan, np.inf])
+        results = []
+        for compiled in (True, False):
+            monkeypatch.setattr(kernels, "ENABLED", compiled)
+            results.append(traffic._close_pairs(t, 1 / 15))
+        assert results[0] == results[1], trial
+        kept += sum(len(p) for p in results[0][0].values())
+    assert kept > 300  # many pairs reached the stock collision test

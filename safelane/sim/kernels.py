@@ -1,13 +1,18 @@
-"""Compiled kernels (numba) for the simulation's hottest array cores, bit for bit their numpy twins.
+"""Compiled kernels (numba) for the simulation's hottest array cores.
 
 A kernel is written here only where one loop over the vehicles replaces dozens of numpy calls on
-(lanes x vehicles) arrays, and only with operations whose IEEE results numba and numpy share:
-comparisons and one subtraction (no sums, products or library maths, where a compiler may fuse or
-call another ``pow``). Numba compiles on first use and caches the machine code beside this module
-(or in its user cache where that is read-only), so ``import safelane`` does not pay for it.
+(lanes x vehicles) or (pairs) arrays, and only where numba cannot change a result:
 
-:data:`ENABLED` is True where numba imports; the tests run both paths
-(``tests/test_fast_sim_vector.py``).
+- :func:`lane_neighbours` uses comparisons and one subtraction, whose IEEE results numba and
+  numpy share: the same answers as its numpy twin, bit for bit;
+- :func:`collision_candidates` is the collision broad phase, a conservative filter: its margins
+  (``safelane.sim.road``: 1e-9 relative, 1e-6 m) dwarf the last-bit differences a compiled
+  ``sin``/``cos`` or sum may have, and the pairs it keeps get the stock ``handle_collisions``.
+
+Numba compiles on first use and caches the machine code beside this module (or in its user cache
+where that is read-only), so ``import safelane`` does not pay for it. :data:`ENABLED` is True where
+numba imports; the tests run both paths (``tests/test_fast_sim_vector.py``,
+``tests/test_fast_sim_traffic.py``).
 """
 
 from __future__ import annotations
@@ -16,25 +21,29 @@ import importlib.util
 
 import numpy as np
 
-__all__ = ["ENABLED", "lane_neighbours"]
+__all__ = ["ENABLED", "collision_candidates", "lane_neighbours"]
 
 #: Whether :func:`safelane.sim.substep.lane_neighbours` runs the compiled kernel.
 ENABLED = importlib.util.find_spec("numba") is not None
 
-_compiled = None
+_compiled: dict = {}
+
+
+def _kernel(f):
+    """``f`` compiled by numba (once per process; the machine code is cached on disk)."""
+    if f not in _compiled:
+        import numba
+
+        _compiled[f] = numba.njit(cache=True, nogil=True)(f)
+    return _compiled[f]
 
 
 def lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s):
     """:func:`safelane.sim.substep.lane_neighbours` (the same arguments and answers), compiled."""
-    global _compiled
-    if _compiled is None:
-        import numba
-
-        _compiled = numba.njit(cache=True, nogil=True)(_lane_neighbours)
     if road is None:
         road = np.zeros(x.size, dtype=np.int64)
     f64 = np.float64
-    return _compiled(
+    return _kernel(_lane_neighbours)(
         np.ascontiguousarray(x, dtype=f64),
         np.ascontiguousarray(y, dtype=f64),
         np.ascontiguousarray(road, dtype=np.int64),
@@ -144,3 +153,112 @@ def _lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s):
                         front[j, q] = group_last[g + 1]
         start = end
     return front, rear
+
+
+def collision_candidates(
+    x, y, road, speed, diagonal, heading, half_len, half_wid, dt, rel_margin, abs_margin, sep_margin
+):
+    """The pairs ``(i, j)``, ``i < j`` of one road, sorted by ``i`` then ``j``, that the broad
+    phases of ``safelane.sim.traffic._close_pairs`` keep: near along x, then the spherical
+    pre-check (:func:`safelane.sim.road.pairs_close`), then not surely separated
+    (:func:`safelane.sim.road.separated_pairs`). Every value must be finite."""
+    f64 = np.float64
+    return _kernel(_collision_candidates)(
+        *(np.ascontiguousarray(a, dtype=f64) for a in (x, y)),
+        np.ascontiguousarray(road, dtype=np.int64),
+        *(
+            np.ascontiguousarray(a, dtype=f64)
+            for a in (speed, diagonal, heading, half_len, half_wid)
+        ),
+        float(dt),
+        float(rel_margin),
+        float(abs_margin),
+        float(sep_margin),
+    )
+
+
+def _collision_candidates(
+    x, y, road, speed, diagonal, heading, half_len, half_wid, dt, rel_margin, abs_margin, sep_margin
+):
+    """Sweep each road's vehicles by x (an insertion sort: nearly sorted lists); a pair further
+    apart along x than any pre-check radius (``limit``) cannot pass it. The two tests are those
+    of ``road.py``, expression for expression."""
+    n = x.size
+    reach = 0.0
+    top = 0.0
+    for i in range(n):
+        if i == 0 or diagonal[i] > reach:
+            reach = diagonal[i]
+        if speed[i] * dt > top:
+            top = speed[i] * dt
+    limit = 1.01 * (reach + top) + 1.0  # far above the pre-check's own margins
+    by_x = np.empty(n, np.int64)
+    first = np.empty(0, np.int64)
+    second = np.empty(0, np.int64)
+    pairs_i = []
+    pairs_j = []
+    start = 0
+    while start < n:
+        end = start
+        while end < n and road[end] == road[start]:
+            end += 1
+        for a in range(start, end):
+            xa = x[a]
+            b = a
+            while b > start and xa < x[by_x[b - 1]]:
+                by_x[b] = by_x[b - 1]
+                b -= 1
+            by_x[b] = a
+        for a in range(start, end):
+            p = by_x[a]
+            for c in range(a + 1, end):
+                q = by_x[c]
+                if x[q] - x[p] > limit:
+                    break
+                i = min(p, q)
+                j = max(p, q)
+                dx = x[i] - x[j]
+                dy = y[i] - y[j]
+                radius = (diagonal[i] + diagonal[j]) / 2 + speed[i] * dt
+                bound = max(radius, 0.0) * (1.0 + rel_margin) + abs_margin
+                if not dx * dx + dy * dy <= bound * bound:
+                    continue
+                ca = np.cos(heading[i])
+                sa = np.sin(heading[i])
+                cb = np.cos(heading[j])
+                sb = np.sin(heading[j])
+                dx = x[j] - x[i]
+                dy = y[j] - y[i]
+                sd = abs(np.sin(heading[j] - heading[i]))
+                cd = abs(np.cos(heading[j] - heading[i]))
+                rvx = (speed[i] * ca - speed[j] * cb) * dt
+                rvy = (speed[i] * sa - speed[j] * sb) * dt
+                la = half_len[i]
+                wa = half_wid[i]
+                lb = half_len[j]
+                wb = half_wid[j]
+                gap_lat = (
+                    abs(ca * dy - sa * dx) - wa - (lb * sd + wb * cd) - abs(ca * rvy - sa * rvx)
+                )
+                gap_lon = (
+                    abs(ca * dx + sa * dy) - la - (lb * cd + wb * sd) - abs(ca * rvx + sa * rvy)
+                )
+                tol = sep_margin + rel_margin * ((abs(x[i]) + abs(y[i])) + (abs(x[j]) + abs(y[j])))
+                sizes_ok = la > 0 and wa > 0 and lb > 0 and wb > 0
+                if sizes_ok and (gap_lat > tol or gap_lon > tol):
+                    continue
+                pairs_i.append(i)
+                pairs_j.append(j)
+        start = end
+    m = len(pairs_i)
+    if m:
+        first = np.empty(m, np.int64)
+        second = np.empty(m, np.int64)
+        for c in range(m):
+            first[c] = pairs_i[c]
+            second[c] = pairs_j[c]
+        key = first * n + second
+        order = np.argsort(key)
+        first = first[order]
+        second = second[order]
+    return first, second

@@ -36,8 +36,16 @@ import math
 import numpy as np
 from highway_env.vehicle.objects import RoadObject
 
-from safelane.sim import substep
-from safelane.sim.road import FastRoad, FastRoadNetwork, pairs_close, separated_pairs
+from safelane.sim import kernels, substep
+from safelane.sim.road import (
+    _ABS_MARGIN,
+    _REL_MARGIN,
+    _SEP_ABS_MARGIN,
+    FastRoad,
+    FastRoadNetwork,
+    pairs_close,
+    separated_pairs,
+)
 from safelane.sim.substep import (
     _IDM_CONSTANTS,
     _STEP_CONSTANTS,
@@ -610,13 +618,36 @@ def _close_pairs(t: _Traffic, dt: float):
 
     The pre-check (:func:`~safelane.sim.road.pairs_close`) runs on the pairs of vehicles of one
     road that are near along x (sorted by road and x, each vehicle against the next ones while
-    any is within the largest pre-check radius, with a margin): the others cannot pass it."""
+    any is within the largest pre-check radius, with a margin): the others cannot pass it. Then
+    the pairs surely separated (:func:`~safelane.sim.road.separated_pairs`) are dropped. Where
+    numba imports, :func:`safelane.sim.kernels.collision_candidates` runs the three tests."""
     n = t.x.size
     finite = np.isfinite(t.x) & np.isfinite(t.y) & np.isfinite(t.speed) & np.isfinite(t.diagonal)
     unsafe = sorted(set(t.road[~finite].tolist()))
     rows = np.flatnonzero(~np.isin(t.road, unsafe)) if unsafe else np.arange(n)
     if rows.size < 2:
         return {}, unsafe
+    if kernels.ENABLED:
+        gi, gj = kernels.collision_candidates(
+            *(a[rows] for a in (t.x, t.y, t.road, t.speed, t.diagonal, t.heading)),
+            t.half_length[rows],
+            t.half_wid[rows],
+            dt,
+            _REL_MARGIN,
+            _ABS_MARGIN,
+            _SEP_ABS_MARGIN,
+        )
+        gi, gj = rows[gi], rows[gj]
+    else:
+        gi, gj = _candidates(t, rows, dt)
+    pairs: dict[int, list] = {}
+    for i, j in zip(gi.tolist(), gj.tolist(), strict=True):
+        pairs.setdefault(int(t.road[i]), []).append((i, j))
+    return pairs, unsafe
+
+
+def _candidates(t: _Traffic, rows, dt: float):
+    """The broad phases of :func:`_close_pairs` on numpy arrays: ``(i, j)``, sorted."""
     reach = t.diagonal[rows].max() + max(float((t.speed[rows] * dt).max()), 0.0)
     limit = 1.01 * reach + 1.0  # far above the pre-check's own margins
     order = rows[np.lexsort((t.x[rows], t.road[rows]))]
@@ -629,8 +660,9 @@ def _close_pairs(t: _Traffic, dt: float):
             break
         firsts.append(order[:-d][near])
         seconds.append(order[d:][near])
+    none = np.empty(0, dtype=np.int64)
     if not firsts:
-        return {}, unsafe
+        return none, none
     a = np.concatenate(firsts)
     b = np.concatenate(seconds)
     gi = np.minimum(a, b)  # rows are in list order, road after road: i < j as in the stock loop
@@ -641,16 +673,13 @@ def _close_pairs(t: _Traffic, dt: float):
     gi = gi[close]
     gj = gj[close]
     if not gi.size:
-        return {}, unsafe
+        return none, none
     stock_order = np.lexsort((gj, gi))
     gi = gi[stock_order]
     gj = gj[stock_order]
     positions = np.stack([t.x, t.y], axis=1)
     sep = separated_pairs(positions, t.heading, t.speed, t.half_length, t.half_wid, gi, gj, dt)
-    pairs: dict[int, list] = {}
-    for i, j in zip(gi[~sep].tolist(), gj[~sep].tolist(), strict=True):
-        pairs.setdefault(int(t.road[i]), []).append((i, j))
-    return pairs, unsafe
+    return gi[~sep], gj[~sep]
 
 
 def _collide(t: _Traffic, r: int, pairs, dt: float) -> int:
