@@ -19,6 +19,8 @@ the offset is not positive, or the lane is not an axis lane, the stock expressio
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from highway_env import utils
 from highway_env.envs.highway_env import HighwayEnv, HighwayEnvFast
@@ -57,6 +59,7 @@ def create_vehicles(env) -> None:
     )
 
     env.controlled_vehicles = []
+    front = _Front(env.road.vehicles)
     for others in other_per_controlled:
         vehicle = create_random(
             Vehicle,
@@ -64,24 +67,60 @@ def create_vehicles(env) -> None:
             speed=25.0,
             lane_id=config["initial_lane_id"],
             spacing=config["ego_spacing"],
+            front=front,
         )
         vehicle = env.action_type.vehicle_class(
             env.road, vehicle.position, vehicle.heading, vehicle.speed
         )
         env.controlled_vehicles.append(vehicle)
         env.road.vehicles.append(vehicle)
+        front.add(vehicle)
 
         for _ in range(others):
             vehicle = create_random(
-                other_vehicles_type, env.road, spacing=1 / config["vehicles_density"]
+                other_vehicles_type,
+                env.road,
+                spacing=1 / config["vehicles_density"],
+                front=front,
             )
             vehicle.randomize_behavior()
             env.road.vehicles.append(vehicle)
+            front.add(vehicle)
     if isinstance(env, HighwayEnvFast):
         # Disable collision check for uncontrolled vehicles
         for vehicle in env.road.vehicles:
             if vehicle not in env.controlled_vehicles:
                 vehicle.check_collisions = False
+
+
+class _Front:
+    """The largest x of the vehicles placed so far (the road's list, appended to one by one),
+    and whether every position was a finite float64 2-vector: what :func:`create_random`'s
+    exact ``x0`` needs, kept as each vehicle is added instead of re-read from every vehicle."""
+
+    def __init__(self, vehicles) -> None:
+        self.vehicles = vehicles
+        self.count = 0
+        self.ok = True
+        self.x_max = -np.inf
+        for vehicle in vehicles:
+            self.add(vehicle)
+
+    def add(self, vehicle) -> None:
+        p = vehicle.position
+        if isinstance(p, np.ndarray) and p.shape == (2,) and p.dtype == np.float64:
+            x, y = p.tolist()
+            self.ok &= math.isfinite(x) and math.isfinite(y)
+            self.x_max = x if x > self.x_max else self.x_max
+        else:
+            self.ok = False
+        self.count += 1
+
+    def x(self, vehicles) -> float | None:
+        """The largest x of ``vehicles`` if they are the vehicles added and all were finite."""
+        if vehicles is self.vehicles and self.count == len(vehicles) and self.ok:
+            return self.x_max
+        return None
 
 
 def create_random(
@@ -92,9 +131,11 @@ def create_random(
     lane_to: str | None = None,
     lane_id: int | None = None,
     spacing: float = 1,
+    front: _Front | None = None,
 ):
     """Transcription of ``Vehicle.create_random`` (highway-env 1.12.1) as ``cls.create_random``,
-    its ``x0`` exact and linear on an axis lane (module docstring)."""
+    its ``x0`` exact and linear on an axis lane (module docstring; ``front``: the largest x of
+    the road's vehicles, kept by :func:`create_vehicles` as it adds them)."""
     _from = lane_from or road.np_random.choice(list(road.network.graph.keys()))
     _to = lane_to or road.np_random.choice(list(road.network.graph[_from].keys()))
     _id = (
@@ -119,8 +160,13 @@ def create_random(
     else:
         step = offset * road.np_random.uniform(0.9, 1.1)  # no draw in the stock max: same order
         info = axis_info(lane) if step > 0 else None
-        positions = None if info is None else np.array([v.position for v in vehicles])
-        if (
+        x_max = None if info is None or front is None else front.x(vehicles)
+        positions = (
+            None if info is None or x_max is not None else np.array([v.position for v in vehicles])
+        )
+        if x_max is not None:
+            x0 = x_max - info.sx
+        elif (
             positions is not None
             and positions.shape == (len(vehicles), 2)
             and (positions.dtype == np.float64 and np.isfinite(positions).all())
