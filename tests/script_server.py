@@ -85,6 +85,9 @@ def serve() -> None:
     answer its pid, wait for it and answer its exit code (negative: killed by that signal)."""
     for module in PRELOAD:
         __import__(module)
+    from safelane.sim import kernels
+
+    kernels.load()  # the simulation's numba kernels, compiled once for every forked run
     requests, answers = sys.stdin.buffer, sys.stdout.buffer
     for line in requests:
         request = json.loads(line)

@@ -265,3 +265,30 @@ def test_array_helpers_match_scalar_semantics():
             assert same(g, _exact.clip(x, lo, hi)), (x, lo, hi)
     for x, g in zip(xs.tolist(), substep._not_zero(xs).tolist(), strict=True):
         assert same(g, utils.not_zero(x)), x
+
+
+def test_compiled_closest_lanes_are_the_numpy_ones(monkeypatch):
+    """``kernels.closest_lanes`` (numba) gives ``substep.closest_lanes``' numpy answers: the
+    first lane of the smallest distance (ties between lanes included), and the same NaN rows."""
+    assert kernels.ENABLED
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        k, n = int(rng.integers(1, 6)), int(rng.integers(0, 80))
+        lanes = [((0, 1, j), float(rng.choice([0.0, -2.5])), 4.0 * j, 300.0, 0.0) for j in range(k)]
+        x = rng.uniform(-20.0, 330.0, n)
+        y = rng.uniform(-3.0, 4.0 * k + 3.0, n)
+        if trial % 3 == 0:  # exact ties: halfway between two lanes, signed zeros, lane ends
+            y = np.round(y / 2.0) * 2.0
+            x = rng.choice([-0.0, 0.0, 300.0, 297.5, 150.0], n)
+        heading = rng.normal(0.0, 0.3, n) if trial % 2 else rng.uniform(-7.0, 7.0, n)
+        if trial % 4 == 0 and n:
+            for values in (x, y, heading):
+                values[rng.random(n) < 0.05] = rng.choice([np.nan, np.inf, -np.inf])
+        results = []
+        for compiled in (True, False):
+            monkeypatch.setattr(kernels, "ENABLED", compiled)
+            with np.errstate(invalid="ignore"):  # the remainder of an infinite heading
+                results.append(substep.closest_lanes(x, y, heading, lanes))
+        (best_c, bad_c), (best_n, bad_n) = results
+        np.testing.assert_array_equal(bad_c, bad_n)
+        np.testing.assert_array_equal(best_c[~bad_c], best_n[~bad_n])

@@ -3,8 +3,9 @@
 A kernel is written here only where one loop over the vehicles replaces dozens of numpy calls on
 (lanes x vehicles) or (pairs) arrays, and only where numba cannot change a result:
 
-- :func:`lane_neighbours` uses comparisons and one subtraction, whose IEEE results numba and
-  numpy share: the same answers as its numpy twin, bit for bit;
+- :func:`lane_neighbours` and :func:`closest_lanes` use only comparisons, additions and
+  subtractions (no product a compiler could fuse into a multiply-add), whose IEEE results numba
+  and numpy share: the same answers as their numpy twins, bit for bit;
 - :func:`collision_candidates` is the collision broad phase, a conservative filter: its margins
   (``safelane.sim.road``: 1e-9 relative, 1e-6 m) dwarf the last-bit differences a compiled
   ``sin``/``cos`` or sum may have, and the pairs it keeps get the stock ``handle_collisions``.
@@ -21,7 +22,7 @@ import importlib.util
 
 import numpy as np
 
-__all__ = ["ENABLED", "collision_candidates", "lane_neighbours"]
+__all__ = ["ENABLED", "closest_lanes", "collision_candidates", "lane_neighbours", "load"]
 
 #: Whether :func:`safelane.sim.substep.lane_neighbours` runs the compiled kernel.
 ENABLED = importlib.util.find_spec("numba") is not None
@@ -36,6 +37,16 @@ def _kernel(f):
 
         _compiled[f] = numba.njit(cache=True, nogil=True)(f)
     return _compiled[f]
+
+
+def load() -> None:
+    """Compile every kernel now (or read it from the disk cache: ~1 s with numba's import), e.g.
+    in a process that forks workers, so that they do not each pay it."""
+    if ENABLED:
+        one = np.zeros(1)
+        lane_neighbours(one, one, None, 1, one, one, one, one, one)
+        collision_candidates(one, one, np.zeros(1, np.int64), *[one] * 5, 0.1, 0.0, 0.0, 0.0)
+        closest_lanes(one, one, one, one, one, one)
 
 
 def lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s):
@@ -262,3 +273,39 @@ def _collision_candidates(
         first = first[order]
         second = second[order]
     return first, second
+
+
+def closest_lanes(x, y, angle, sx, sy, length):
+    """``(best, bad)`` of :func:`safelane.sim.substep.closest_lanes` from the rows' heading
+    distance ``angle`` (computed there: it needs the float remainder): per row, the first lane
+    of the smallest ``|y - sy| + max(s - length, 0) + max(0 - s, 0) + angle`` (``s = x - sx``),
+    and whether a distance is NaN (then ``best`` is not meaningful)."""
+    f64 = np.float64
+    return _kernel(_closest_lanes)(
+        *(np.ascontiguousarray(a, dtype=f64) for a in (x, y, angle, sx, sy, length))
+    )
+
+
+def _closest_lanes(x, y, angle, sx, sy, length):
+    """``np.argmin`` of the stock distances, summed in the stock order."""
+    n = x.size
+    best = np.zeros(n, np.int64)
+    bad = np.zeros(n, np.bool_)
+    for i in range(n):
+        low = np.inf
+        first = True
+        for j in range(sx.size):
+            s = x[i] - sx[j]
+            past = s - length[j]
+            before = 0.0 - s
+            d = abs(y[i] - sy[j])
+            d = d + (0.0 if past < 0 else past)
+            d = d + (0.0 if before < 0 else before)
+            d = d + angle[i]
+            if d != d:
+                bad[i] = True
+            elif first or d < low:
+                low = d
+                best[i] = j
+                first = False
+    return best, bad

@@ -799,16 +799,19 @@ def kinematics(speed, heading, x, y, steer, acc, crashed, consts, dt):
 def closest_lanes(x, y, heading, lanes):
     """``FastRoadNetwork.get_closest_lane_index`` of every row, as ranks in ``lanes``
     (``FastRoadNetwork._axis_lanes``), and whether a row has a NaN distance (then the rank is
-    not meaningful: the scalar method must decide)."""
+    not meaningful: the scalar method must decide). Compiled where numba imports
+    (:func:`safelane.sim.kernels.closest_lanes`: the same sums, bit for bit)."""
     lane_sx = np.array([lane[1] for lane in lanes])
     lane_sy = np.array([lane[2] for lane in lanes])
     lane_len = np.array([lane[3] for lane in lanes])
+    angle = 1.0 * np.abs(((heading - lanes[0][4] + _PI) % _TWO_PI) - _PI)
+    if kernels.ENABLED:
+        return kernels.closest_lanes(x, y, angle, lane_sx, lane_sy, lane_len)
     s = x[:, None] - lane_sx[None, :]
     r_ = y[:, None] - lane_sy[None, :]
     t1 = s - lane_len[None, :]
     t2 = 0.0 - s
-    angle = np.abs(((heading - lanes[0][4] + _PI) % _TWO_PI) - _PI)
-    dist = np.abs(r_) + _where(t1 < 0, 0.0, t1) + _where(t2 < 0, 0.0, t2) + (1.0 * angle)[:, None]
+    dist = np.abs(r_) + _where(t1 < 0, 0.0, t1) + _where(t2 < 0, 0.0, t2) + angle[:, None]
     return np.argmin(dist, axis=1), _isnan(dist).any(axis=1)
 
 
