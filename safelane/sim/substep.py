@@ -423,7 +423,7 @@ def lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s):
     it gives each query's count (``tests/test_fast_sim_*``: identical to the stock scans).
 
     Where numba imports (:data:`safelane.sim.kernels.ENABLED`) the compiled scan of
-    :func:`safelane.sim.kernels.lane_neighbours` answers instead (5-10x faster at 20 roads)."""
+    :func:`safelane.sim.kernels.lane_neighbours` answers instead (4-6x faster at 20 roads)."""
     if kernels.ENABLED:
         return kernels.lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s)
     k = sx.size
