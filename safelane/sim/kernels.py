@@ -24,7 +24,7 @@ import numpy as np
 
 __all__ = ["ENABLED", "closest_lanes", "collision_candidates", "lane_neighbours", "load"]
 
-#: Whether :func:`safelane.sim.substep.lane_neighbours` runs the compiled kernel.
+#: Whether the simulation runs these kernels (numba imports) rather than their numpy twins.
 ENABLED = importlib.util.find_spec("numba") is not None
 
 _compiled: dict = {}
