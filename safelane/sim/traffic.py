@@ -628,16 +628,14 @@ def _close_pairs(t: _Traffic, dt: float):
     if rows.size < 2:
         return {}, unsafe
     if kernels.ENABLED:
+        columns = (t.x, t.y, t.road, t.speed, t.diagonal, t.heading, t.half_length, t.half_wid)
+        if unsafe:  # the kernel sees the other roads' rows only
+            columns = tuple(a[rows] for a in columns)
         gi, gj = kernels.collision_candidates(
-            *(a[rows] for a in (t.x, t.y, t.road, t.speed, t.diagonal, t.heading)),
-            t.half_length[rows],
-            t.half_wid[rows],
-            dt,
-            _REL_MARGIN,
-            _ABS_MARGIN,
-            _SEP_ABS_MARGIN,
+            *columns, dt, _REL_MARGIN, _ABS_MARGIN, _SEP_ABS_MARGIN
         )
-        gi, gj = rows[gi], rows[gj]
+        if unsafe:
+            gi, gj = rows[gi], rows[gj]
     else:
         gi, gj = _candidates(t, rows, dt)
     pairs: dict[int, list] = {}
