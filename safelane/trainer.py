@@ -237,17 +237,21 @@ def make_update_step(
     compiled: bool = False,
 ) -> Callable[[], Update]:
     """One update: a batch sampled from ``replay_buffer``, the gradient step, then the target
-    update (:data:`Update`; :func:`learn` writes the priorities).
+    update (:data:`Update`; :func:`learn` writes the priorities). A non-finite loss or gradient
+    is never applied (:func:`learn` raises).
 
-    Eager (the default): ``replay_buffer.sample()``, and a non-finite loss or gradient is never
-    applied (:func:`learn` raises). ``compiled``: the buffer's own sampler draws the indices (the
-    same draws ``sample()`` makes) and the rest is traced by ``torch.compile`` into one program:
-    the stored rows gathered (:func:`~safelane.torchrl_access.stored_steps`; outside the program
-    ``sample()``'s TensorDict plumbing cost as much as the sampler), TorchRL's ``DQNLoss``,
-    ``clip_grad_norm_``, Adam and the target updater; a non-finite step is applied, and
-    :func:`learn` raises right after it, before anything is written. The same maths; the floats
-    differ from eager in the last bits (fused kernels), and each process compiles afresh, so a
-    resumed run matches an uninterrupted compiled one.
+    Eager (the default): ``replay_buffer.sample()``, then :func:`optimisation_step`.
+    ``compiled``: the buffer's own sampler draws the indices (the same draws ``sample()`` makes)
+    and ``torch.compile`` runs two programs around the eager backward pass and Adam step: the
+    stored rows gathered (:func:`~safelane.torchrl_access.stored_steps`; outside a program
+    ``sample()``'s TensorDict plumbing cost as much as the sampler) with TorchRL's ``DQNLoss``,
+    then ``clip_grad_norm_`` and, after Adam, the target updater. Each is one graph
+    (``fullgraph``): a graph break makes Dynamo trace its frame twice and adds a resumed frame
+    with guards of its own at every call (one program with breaks at ``zero_grad`` and
+    ``backward`` compiled ~2.5 s longer and updated ~10 % slower). Fused Adam runs eager under
+    Dynamo anyway. The same maths; the floats differ from eager in the last bits (fused
+    kernels), and each process compiles afresh, so a resumed run matches an uninterrupted
+    compiled one.
     """
     if not compiled:
 
@@ -260,24 +264,29 @@ def make_update_step(
 
         return eager_step
 
-    def step(stored: TensorDictBase, index: torch.Tensor, info: dict[str, torch.Tensor]):
-        sample = stored[index]
-        for key, value in info.items():  # prioritized replay's importance weights
-            sample.set(key, value)
-        loss = loss_module(sample)["loss"]
-        optimizer.zero_grad()
-        loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(loss_module.parameters(), max_grad_norm)
-        optimizer.step()
-        target_updater.step()
-        return loss.detach(), grad_norm, sample.get("td_error").detach()
-
     if not samples_stored_rows(replay_buffer):
         raise ValueError(
             "agent.compile: the compiled update samples a replay buffer's stored rows itself; this "
             "buffer has a transform, prefetch, a sample unit or a multi-dimensional storage"
         )
-    compiled_step = torch.compile(step, options={"guard_filter_fn": _without_memo_guards})
+    parameters = list(loss_module.parameters())
+
+    def batch_loss(stored: TensorDictBase, index: torch.Tensor, info: dict[str, torch.Tensor]):
+        sample = stored[index]
+        for key, value in info.items():  # prioritized replay's importance weights
+            sample.set(key, value)
+        return loss_module(sample)["loss"], sample.get("td_error").detach()
+
+    def clip_gradients() -> torch.Tensor:
+        return torch.nn.utils.clip_grad_norm_(parameters, max_grad_norm)
+
+    def compile_graph(function):
+        return torch.compile(
+            function, fullgraph=True, options={"guard_filter_fn": _without_memo_guards}
+        )
+
+    compiled_loss, compiled_clip = compile_graph(batch_loss), compile_graph(clip_gradients)
+    compiled_target_update = compile_graph(target_updater.step)
     for name in COMPILE_NOTES_LOGGERS:  # notes of no use to a user (no CUDA on a CPU machine...)
         logging.getLogger(name).setLevel(logging.ERROR)
     sampler, storage = replay_buffer.sampler, replay_buffer.storage
@@ -287,8 +296,16 @@ def make_update_step(
         with warnings.catch_warnings():  # tensordict's notes while torch.compile traces
             warnings.filterwarnings("ignore", category=UserWarning, module="tensordict")
             warnings.filterwarnings("ignore", category=FutureWarning, module="tensordict")
-            loss, grad_norm, td_error = compiled_step(stored_steps(replay_buffer), index, info)
-        return loss, grad_norm, index, td_error
+            loss, td_error = compiled_loss(stored_steps(replay_buffer), index, info)
+            optimizer.zero_grad()
+            if not torch.isfinite(loss):  # never applied, as eager (learn() raises)
+                return loss.detach(), torch.zeros(()), index, td_error
+            loss.backward()
+            grad_norm = compiled_clip()
+            if torch.isfinite(grad_norm):
+                optimizer.step()
+                compiled_target_update()
+        return loss.detach(), grad_norm, index, td_error
 
     return quiet_step
 

@@ -264,6 +264,32 @@ def test_the_compiled_update_replays_the_batches_the_eager_one_samples(compose_c
         torch.testing.assert_close(p_c, p_e, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.skipif(
+    not trainer.has_cpp_compiler(), reason="torch.compile needs a C++ compiler on a CPU"
+)
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_non_finite_loss_is_never_applied(compose_config, compiled):
+    """A NaN reward makes the loss NaN: the update step returns it for :func:`trainer.learn` to
+    raise on, and neither the Q-network, its target nor Adam's state has moved (eager and
+    compiled alike)."""
+    from safelane.torchrl_access import stored_steps
+
+    parts = trainer.make_parts(compose_config("experiment=smoke", f"agent.compile={compiled}"))
+    parts.replay_buffer.extend(parts.env.rollout(40, break_when_any_done=False))
+    parts.update_step()  # a finite step first: Adam's state exists
+    before = [t.detach().clone() for t in parts.loss_module.parameters()]
+    adam = [v.clone() for s in parts.optimizer.state.values() for v in s.values()]
+    stored_steps(parts.replay_buffer)["next", "reward"].fill_(float("nan"))
+    loss, _, _, _ = parts.update_step()
+    assert not torch.isfinite(loss)
+    for old, new in zip(before, parts.loss_module.parameters(), strict=True):
+        assert torch.equal(old, new)
+    now = [v for s in parts.optimizer.state.values() for v in s.values()]
+    assert all(torch.equal(a, b) for a, b in zip(adam, now, strict=True))
+    with pytest.raises(trainer.NonFiniteError, match="non-finite loss"):
+        trainer.learn(parts, 1, 0)
+
+
 def test_the_compiled_update_refuses_a_buffer_whose_sample_it_cannot_reproduce(compose_config):
     """The compiled step gathers the stored rows itself: a buffer whose ``sample()`` does more
     (here a transform) is refused in one line instead of being sampled without it."""
@@ -295,8 +321,8 @@ def test_the_compiled_update_does_not_recompile_when_tensordict_meets_a_new_type
     parts = trainer.make_parts(cfg)
     parts.replay_buffer.extend(parts.env.rollout(40, break_when_any_done=False))
     parts.update_step()  # compiles
-    compiled_frames = counters["frames"]["total"]
-    assert compiled_frames > 0
+    compiled_graphs = counters["stats"]["unique_graphs"]
+    assert compiled_graphs > 0
 
     class NewType:  # a type the memo has not seen
         pass
@@ -305,4 +331,4 @@ def test_the_compiled_update_does_not_recompile_when_tensordict_meets_a_new_type
     assert not is_tensorclass(NewType) and len(tensordict_utils._TENSORCLASS_MEMO) == memo + 1
     loss, grad_norm, _, _ = parts.update_step()
     assert torch.isfinite(loss) and torch.isfinite(grad_norm)
-    assert counters["frames"]["total"] == compiled_frames  # no frame compiled again
+    assert counters["stats"]["unique_graphs"] == compiled_graphs  # no graph compiled again
