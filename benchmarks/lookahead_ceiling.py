@@ -1,0 +1,132 @@
+"""How fast can an ego that sees the future drive highway-v0's traffic without a crash?
+
+Usage::
+
+    python benchmarks/lookahead_ceiling.py [--seed-base 3000000] [--episodes 30] [--depth 3]
+        [--horizon 8] [--objective distance]
+
+A diagnostic of issue #21's speed target, not an agent: the episodes of ``evaluate.py`` with
+``eval.seed_base=<seed base>`` on SafeLane's highway-v0 env (``conf/env/highway.yaml``: stock
+traffic, the 3 lateral actions, the ego's speed by IDM), driven by an exact lookahead. Before each
+decision it copies the whole simulation (``copy.deepcopy`` of highway-env's env, as rl-agents'
+planners do) and tries every sequence of ``--depth`` lane decisions, each followed by keeping
+the lane up to ``--horizon`` decisions: a sequence that crashes scores -1e6, the others the
+distance the ego gains (``--objective distance``) or the native reward they earn (``return``).
+It takes the best sequence's first decision (ties go to keep lane, then left, then right). The
+copies step the same simulation with its own random stream, so the planner knows exactly how
+the traffic will react to each decision within the horizon.
+
+Prints each episode (collision, native return, mean speed, lane changes) and the means; the
+per-episode figures of ``evaluate.py``'s ``rule_keep_lane`` on the same seeds are what
+``--depth 0`` (always keep lane) prints.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+import argparse
+import copy
+import itertools
+import time
+from pathlib import Path
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from safelane.cli import positive_int
+from safelane.env import make_gym_env
+
+LEFT, KEEP, RIGHT = 0, 1, 2  # highway-env's lateral meta-actions
+ENV_CONFIG = Path(__file__).resolve().parents[1] / "conf" / "env" / "highway.yaml"
+CRASH_SCORE = -1e6
+
+
+def sequence_score(simulation, decisions, horizon: int, objective: str) -> float:
+    """Steps a copy of the simulation through ``decisions``, then keeps the lane up to
+    ``horizon`` decisions in all."""
+    start, earned = simulation.vehicle.position[0], 0.0
+    for t in range(horizon):
+        _, reward, terminated, truncated, info = simulation.step(
+            decisions[t] if t < len(decisions) else KEEP
+        )
+        if info["crashed"]:
+            return CRASH_SCORE + t  # a later crash is less bad
+        earned += reward
+        if terminated or truncated:
+            break
+    return simulation.vehicle.position[0] - start if objective == "distance" else earned
+
+
+def decide(env, depth: int, horizon: int, objective: str) -> int:
+    if depth == 0:
+        return KEEP
+    best_score, best = -np.inf, KEEP
+    for decisions in itertools.product((KEEP, LEFT, RIGHT), repeat=depth):
+        score = sequence_score(copy.deepcopy(env.unwrapped), decisions, horizon, objective)
+        if score > best_score + 1e-9:
+            best_score, best = score, decisions[0]
+    return best
+
+
+def episode(seed: int, depth: int, horizon: int, objective: str) -> dict[str, float]:
+    env = make_gym_env(OmegaConf.merge(OmegaConf.load(ENV_CONFIG), {"fast_sim": True}))
+    env.reset(seed=seed)
+    env.reset()  # evaluate.py's episode: TorchRL's set_seed resets with the seed, its rollout again
+    native_return, speeds, crashed, lane_changes = 0.0, [], False, 0
+    for _ in range(int(env.unwrapped.config["duration"])):
+        decision = decide(env, depth, horizon, objective)
+        lane_changes += decision != KEEP
+        _, reward, terminated, truncated, info = env.step(decision)
+        native_return += reward
+        speeds.append(info["speed"])
+        crashed |= bool(info["crashed"])
+        if terminated or truncated:
+            break
+    env.close()
+    return {
+        "collision": float(crashed),
+        "native_return": native_return,
+        "mean_speed": float(np.mean(speeds)),
+        "lane_changes": float(lane_changes),
+        "steps": float(len(speeds)),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--seed-base", type=int, default=3_000_000)
+    parser.add_argument("--episodes", type=positive_int, default=30)
+    parser.add_argument("--depth", type=int, default=3, help="lane decisions searched (0: keep)")
+    parser.add_argument("--horizon", type=positive_int, default=8, help="decisions looked ahead")
+    parser.add_argument("--objective", choices=("distance", "return"), default="distance")
+    args = parser.parse_args()
+    if not 0 <= args.depth <= args.horizon:
+        parser.error(f"--depth {args.depth} must be in [0, --horizon {args.horizon}]")
+    rows = []
+    for seed in range(args.seed_base, args.seed_base + args.episodes):
+        start = time.perf_counter()
+        row = episode(seed, args.depth, args.horizon, args.objective)
+        rows.append(row)
+        print(
+            f"seed {seed}: collision {row['collision']:.0f}, native return "
+            f"{row['native_return']:.2f}, mean speed {row['mean_speed']:.2f} m/s, lane changes "
+            f"{row['lane_changes']:.0f}, {row['steps']:.0f} steps "
+            f"({time.perf_counter() - start:.0f} s)",
+            flush=True,
+        )
+    means = {key: np.mean([row[key] for row in rows]) for key in rows[0]}
+    print(
+        f"{len(rows)} episodes (depth {args.depth}, horizon {args.horizon}, {args.objective}): "
+        f"collisions {int(sum(row['collision'] for row in rows))}, native return "
+        f"{means['native_return']:.2f}, mean speed {means['mean_speed']:.2f} m/s, lane changes "
+        f"{means['lane_changes']:.2f}"
+    )
+
+
+if __name__ == "__main__":
+    main()
