@@ -242,16 +242,16 @@ def make_update_step(
 
     Eager (the default): ``replay_buffer.sample()``, then :func:`optimisation_step`.
     ``compiled``: the buffer's own sampler draws the indices (the same draws ``sample()`` makes)
-    and ``torch.compile`` runs two programs around the eager backward pass and Adam step: the
-    stored rows gathered (:func:`~safelane.torchrl_access.stored_steps`; outside a program
-    ``sample()``'s TensorDict plumbing cost as much as the sampler) with TorchRL's ``DQNLoss``,
-    then ``clip_grad_norm_`` and, after Adam, the target updater. Each is one graph
-    (``fullgraph``): a graph break makes Dynamo trace its frame twice and adds a resumed frame
-    with guards of its own at every call (one program with breaks at ``zero_grad`` and
-    ``backward`` compiled ~2.5 s longer and updated ~10 % slower). Fused Adam runs eager under
-    Dynamo anyway. The same maths; the floats differ from eager in the last bits (fused
-    kernels), and each process compiles afresh, so a resumed run matches an uninterrupted
-    compiled one.
+    and ``torch.compile`` runs three programs: the stored rows gathered
+    (:func:`~safelane.torchrl_access.stored_steps`; outside a program ``sample()``'s TensorDict
+    plumbing cost as much as the sampler) with TorchRL's ``DQNLoss`` before the eager backward
+    pass, ``clip_grad_norm_`` before the eager (fused) Adam step, which Dynamo would run eager
+    anyway, and the target updater after it. Each is one graph (``fullgraph``): a graph break
+    makes Dynamo trace its frame twice and adds a resumed frame with guards of its own to every
+    call (one program with breaks at ``zero_grad`` and ``backward`` took 12.0-13.1 s to compile
+    against 9.3-10.7 s, ``profile_train.py --only update --compile``). The same maths; the
+    floats differ from eager in the last bits (fused kernels), and each process compiles
+    afresh, so a resumed run matches an uninterrupted compiled one.
     """
     if not compiled:
 

@@ -277,7 +277,7 @@ def test_bad_sweep_fails_before_any_run(tmp_path, sweep, message):
     reason="torch.compile needs a C++ compiler on a CPU (the test below checks the refusal)",
 )
 def test_a_compiled_update_trains_and_resumes_exactly_after_a_sigkill(uninterrupted, tmp_path):
-    """``agent.compile=true``: the update step runs as one ``torch.compile``'d program. Each
+    """``agent.compile=true``: the update step runs as ``torch.compile``'d programs. Each
     process compiles afresh, and a run killed mid-learning resumes to the uninterrupted compiled
     run's logs and weights, bit for bit; against eager, the same maths to float rounding."""
     compiled = ["agent.compile=true"]

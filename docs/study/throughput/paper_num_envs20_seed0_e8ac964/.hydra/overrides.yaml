@@ -1,0 +1,6 @@
+- env=highway
+- budget=paper
+- env.num_envs=20
+- greedy_eval.interval_frames=5000
+- seed=0
+- progress_bar=false
