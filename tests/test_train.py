@@ -264,10 +264,18 @@ def test_the_compiled_update_replays_the_batches_the_eager_one_samples(compose_c
         torch.testing.assert_close(p_c, p_e, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.skipif(
-    not trainer.has_cpp_compiler(), reason="torch.compile needs a C++ compiler on a CPU"
+@pytest.mark.parametrize(
+    "compiled",
+    [
+        False,
+        pytest.param(
+            True,
+            marks=pytest.mark.skipif(
+                not trainer.has_cpp_compiler(), reason="torch.compile needs a C++ compiler"
+            ),
+        ),
+    ],
 )
-@pytest.mark.parametrize("compiled", [False, True])
 def test_a_non_finite_loss_is_never_applied(compose_config, compiled):
     """A NaN reward makes the loss NaN: the update step returns it for :func:`trainer.learn` to
     raise on, and neither the Q-network, its target nor Adam's state has moved (eager and
