@@ -141,9 +141,17 @@ REWARDS = Registry("reward", {"safety": safety_reward})
 REWARD_LABEL = "name"
 
 
-def make_reward(reward_cfg: Mapping[str, Any]) -> AdaptiveSafetyReward:
-    """The reward transform of a ``reward`` config group entry (``kind`` and its arguments)."""
-    return REWARDS.build({k: v for k, v in dict(reward_cfg).items() if k != REWARD_LABEL})
+#: ``reward`` arguments the env sets (the road's), not the reward config.
+REWARD_SET_BY_ENV = ("lanes_count",)
+
+
+def make_reward(
+    reward_cfg: Mapping[str, Any], lanes_count: int | None = None
+) -> AdaptiveSafetyReward:
+    """The reward transform of a ``reward`` config group entry (``kind`` and its arguments) on a
+    road of ``lanes_count`` lanes (``env.lanes_count``; needed by ``right_lane_weight > 0``)."""
+    settings = {k: v for k, v in dict(reward_cfg).items() if k != REWARD_LABEL}
+    return REWARDS.build(settings, lanes_count=lanes_count)
 
 
 def make_transforms(
@@ -159,7 +167,7 @@ def make_transforms(
     features = SafetyFeatures(lanes_count=lanes, **dict(env_cfg["features"]))
     transforms = [
         features,
-        make_reward(reward_cfg),
+        make_reward(reward_cfg, lanes_count=lanes),
         EpisodeStatistics(
             ttc_thresholds=list(metrics_cfg["ttc_thresholds"]),
             headway_thresholds=list(metrics_cfg["headway_thresholds"]),

@@ -29,6 +29,7 @@ from safelane.env import (
     FEATURES_SET_BY_ENV,
     LONGITUDINAL,
     REWARD_LABEL,
+    REWARD_SET_BY_ENV,
     make_reward,
     num_actions,
 )
@@ -161,7 +162,7 @@ def _build(prefix: str, allowed: list[str], settings: Mapping[str, Any], build: 
 
 
 def reward_settings() -> list[str]:
-    return ["kind", REWARD_LABEL, *arguments(AdaptiveSafetyReward)]
+    return ["kind", REWARD_LABEL, *arguments(AdaptiveSafetyReward, exclude=REWARD_SET_BY_ENV)]
 
 
 def feature_settings() -> list[str]:
@@ -222,7 +223,8 @@ def validate_env(cfg: Mapping[str, Any]) -> None:
 
 def validate_reward(cfg: Mapping[str, Any]) -> None:
     reward = _get(cfg, "reward")
-    _build("reward.", reward_settings(), reward, lambda: make_reward(reward))
+    lanes = int(_get(cfg, "env.lanes_count"))  # checked by validate_env, which runs first
+    _build("reward.", reward_settings(), reward, lambda: make_reward(reward, lanes_count=lanes))
 
 
 def validate_metrics(cfg: Mapping[str, Any]) -> None:

@@ -1,10 +1,12 @@
 """AdaptiveSafetyReward on hand-built features: the shape of each penalty, and each variant."""
 
 import pytest
+import torch
 from conftest import features_td
 
-from safelane.env import make_reward
+from safelane.env import make_env, make_reward
 from safelane.transforms import REWARD_TERM_KEYS, AdaptiveSafetyReward, SafetyFeatures
+from safelane.transforms.actions import LANE_LEFT, LANE_RIGHT
 
 
 def reward_of(transform, **features):
@@ -178,3 +180,50 @@ def test_road_edge_penalty_fires_on_a_request_past_the_edge(compose_config):
     assert over == both["reward_safety"].item() == request  # one road-edge penalty per step
     single = adaptive(compose_config, "single_objective")
     assert reward_of(single, off_road_request=True)["reward_safety"].item() == 0.0
+
+
+def test_right_lane_term_pays_for_the_lane_as_highway_env_does(compose_config):
+    cfg = compose_config("reward.right_lane_weight=0.25")
+    transform = make_reward(cfg.reward, lanes_count=4)
+    plain = reward_of(adaptive(compose_config), ego_speed=25.0)["reward_progress"].item()
+    paid = [
+        reward_of(transform, ego_speed=25.0, ego_lane=lane)["reward_progress"].item()
+        for lane in range(4)
+    ]
+    assert paid == pytest.approx([plain + 0.25 * lane / 3 for lane in range(4)])
+    assert "ego_lane" in transform.in_keys
+    assert "ego_lane" not in adaptive(compose_config).in_keys  # off: the lane is not read
+    assert set(transform.in_keys) - {"reward", "crashed"} <= set(
+        SafetyFeatures(lanes_count=4).out_keys
+    )
+
+
+def test_right_lane_term_needs_the_roads_lanes():
+    with pytest.raises(ValueError, match="right_lane_weight=0.5 needs lanes_count"):
+        AdaptiveSafetyReward(right_lane_weight=0.5)
+    with pytest.raises(ValueError, match="right_lane_weight"):
+        AdaptiveSafetyReward(right_lane_weight=-0.1, lanes_count=4)
+
+
+def constant_action(action):
+    """A policy that always takes ``action`` (here: to a road edge, reached in one step)."""
+    return lambda td: td.set("action", action)
+
+
+def test_right_lane_term_on_a_real_road(compose_config):
+    cfg = compose_config(
+        "env=highway_fast",
+        "env.duration=4",
+        "reward=single_objective",
+        "reward.right_lane_weight=1",
+    )
+    lanes = cfg.env.lanes_count
+    for action, end_lane in ((LANE_LEFT, 0.0), (LANE_RIGHT, 1.0)):
+        env = make_env(cfg.env, cfg.reward, cfg.metrics, seed=0)
+        steps = env.rollout(4, policy=constant_action(env.action_spec.encode(action)))["next"]
+        env.close()
+        assert not steps["crashed"].any()
+        speed = ((steps["ego_speed"] - 20) / 10).clamp(0, 1)
+        lane = steps["ego_lane"].float() / (lanes - 1)
+        assert lane[-1].item() == end_lane
+        torch.testing.assert_close(steps["reward_progress"], speed + lane)

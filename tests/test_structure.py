@@ -216,6 +216,8 @@ def run_preflight(capsys, *argv):
         ("+budget.frames=10", "budget.frames is not a known key"),
         ("+sead=3", "sead is not a known key: the top level takes"),
         ("+reward.ttc_wieght=1", "reward.ttc_wieght is not a known key: reward takes"),
+        # the road's lanes come from env.lanes_count, not from the reward config
+        ("+reward.lanes_count=3", "reward.lanes_count is not a known key: reward takes"),
     ],
 )
 def test_a_key_added_with_plus_must_be_known(capsys, added, message):

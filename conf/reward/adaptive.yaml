@@ -3,6 +3,7 @@ kind: safety                # AdaptiveSafetyReward (safelane.env.REWARDS)
 name: adaptive              # the preset's label in reports
 progress_weight: 1.0        # R_progress: forward speed mapped from speed_range to [0, 1]
 speed_range: [20.0, 30.0]   # [m/s]
+right_lane_weight: 0.0      #   + this x lane (0 leftmost, 1 rightmost), as highway-env's right_lane_reward
 collision_penalty: 5.0      # R_safety: a collision
 ttc_weight: 1.0             #   time-to-collision below its threshold
 headway_weight: 0.5         #   time headway below its threshold (tailgating)

@@ -35,6 +35,7 @@ _FEATURE_IN_KEYS = (
 #: Arguments that are magnitudes (>= 0; the signs are fixed by the reward) and strictly positive scales.
 _NON_NEGATIVE = (
     "progress_weight",
+    "right_lane_weight",
     "collision_penalty",
     "ttc_weight",
     "headway_weight",
@@ -78,7 +79,10 @@ class AdaptiveSafetyReward(Transform):
 
     - thresholds: ``T = base * (1 + threshold_density_gain * d
       + threshold_speed_gain * max(v - reference_speed, 0) / reference_speed)``;
-    - ``R_progress = progress_weight * clip((v - v_low) / (v_high - v_low), 0, 1)``;
+    - ``R_progress = progress_weight * clip((v - v_low) / (v_high - v_low), 0, 1)
+      + right_lane_weight * ego_lane / (lanes_count - 1)``: speed and, as in highway-env's own
+      reward (``right_lane_reward``), the lane (0 leftmost, 1 rightmost; ``ego_lane`` is read only
+      when ``right_lane_weight > 0``, which needs ``lanes_count``);
     - ``R_safety = -collision_penalty * crashed - (1 + penalty_density_gain * d) * (
       ttc_weight * s(TTC, T_ttc) + headway_weight * s(headway, T_headway)
       + cut_in_weight * lane_change * s(TTC_rear, T_ttc) + boundary_weight * road_edge)``,
@@ -128,6 +132,8 @@ class AdaptiveSafetyReward(Transform):
         self,
         progress_weight: float = 1.0,
         speed_range: tuple[float, float] = (20.0, 30.0),
+        right_lane_weight: float = 0.0,
+        lanes_count: int | None = None,
         collision_penalty: float = 5.0,
         ttc_weight: float = 1.0,
         headway_weight: float = 0.5,
@@ -159,6 +165,12 @@ class AdaptiveSafetyReward(Transform):
             "lane_change_window", lane_change_window, lambda v: v >= 1, ">= 1 (steps)", True
         )
         check_flag("proximity_scaling", proximity_scaling)
+        if lanes_count is not None:
+            check_number("lanes_count", lanes_count, lambda v: v >= 1, ">= 1", True)
+        if right_lane_weight > 0 and lanes_count is None:
+            raise ValueError(
+                f"right_lane_weight={right_lane_weight!r} needs lanes_count (the road's lanes)"
+            )
         low_high = list(speed_range)
         if len(low_high) != 2 or not float(low_high[1]) > float(low_high[0]):
             raise ValueError(
@@ -166,6 +178,8 @@ class AdaptiveSafetyReward(Transform):
             )
         low, high = (float(v) for v in low_high)
         in_keys = [reward_key, crashed_key, *_FEATURE_IN_KEYS]
+        if right_lane_weight > 0:
+            in_keys.append(keys.EGO_LANE)
         out_keys = [reward_key, *REWARD_TERM_KEYS, *THRESHOLD_KEYS]
         if env_reward_key is not None:
             out_keys.append(env_reward_key)
@@ -177,6 +191,8 @@ class AdaptiveSafetyReward(Transform):
         )
         self.progress_weight = float(progress_weight)
         self.speed_low, self.speed_high = low, high
+        self.right_lane_weight = float(right_lane_weight)
+        self.lanes_count = None if lanes_count is None else int(lanes_count)
         self.collision_penalty = float(collision_penalty)
         self.ttc_weight = float(ttc_weight)
         self.headway_weight = float(headway_weight)
@@ -215,6 +231,9 @@ class AdaptiveSafetyReward(Transform):
 
         span = self.speed_high - self.speed_low
         progress = self.progress_weight * ((speed - self.speed_low) / span).clamp(0, 1)
+        if self.right_lane_weight > 0:
+            lane = td.get(keys.EGO_LANE).float()
+            progress = progress + self.right_lane_weight * lane / max(self.lanes_count - 1, 1)
 
         proximity = self.proximity_scaling
         road_edge = (
