@@ -75,11 +75,38 @@ def test_batched_scenes_give_each_scene_its_mask():
     ]
 
 
+def merging(dx, dy, vy, lanes=4):
+    """The ego in lane 1 of ``lanes`` (y = 4 m) and one car at (dx, dy) relative, as fast as the
+    ego, moving sideways at ``vy`` m/s (the observation's relative vy; the ego's own is 0)."""
+    observation = kinematics((0.0, 4.0, 25.0), [(dx, dy, 0.0)])
+    observation[1, 4] = vy
+    return TensorDict(observation=observation)
+
+
+def test_merge_lookahead_counts_a_car_moving_into_the_target_lane():
+    # a car 3 m ahead in lane 3, moving left at 2.3 m/s (highway-env's lane change, heading
+    # ~0.14 rad at 16 m/s): by 1 s it is over lane 2, the lane the ego's RIGHT goes to (seen
+    # on the selection seeds: the ego and that car merged into lane 2 at once and collided)
+    scene = merging(3.0, 7.65, -2.3)
+    default = SafetyShield(lanes_count=4)(scene.clone())["action_mask"].tolist()
+    ahead = SafetyShield(lanes_count=4, merge_lookahead=1.0)(scene.clone())["action_mask"].tolist()
+    assert default == [True, True, True]  # its body is wholly in lane 3 now
+    assert ahead == [True, True, False]
+    # moving away from lane 2, or too slowly to reach it within the lookahead: not counted
+    for dy, vy in ((7.65, 2.3), (7.65, -0.3)):
+        shield = SafetyShield(lanes_count=4, merge_lookahead=1.0)
+        assert shield(merging(3.0, dy, vy))["action_mask"].tolist() == [True, True, True]
+    with pytest.raises(ValueError, match="merge_lookahead=1.0 needs the observation's vy"):
+        SafetyShield(lanes_count=4, merge_lookahead=1.0, features=("presence", "x", "y", "vx"))
+
+
 def test_bad_arguments_are_value_errors():
     with pytest.raises(ValueError, match="min_front_ttc=-1"):
         SafetyShield(lanes_count=3, min_front_ttc=-1)
     with pytest.raises(ValueError, match="num_actions=4"):
         SafetyShield(lanes_count=3, num_actions=4)
+    with pytest.raises(ValueError, match="merge_lookahead=-1"):
+        SafetyShield(lanes_count=3, merge_lookahead=-1)
 
 
 @pytest.mark.parametrize("actions", ["lateral", "meta"])

@@ -83,6 +83,7 @@ class Scene(NamedTuple):
     dvx: torch.Tensor  # speeds along the road, relative to the ego
     y: torch.Tensor  # lateral positions on the road (the ego's plus the relative offset)
     present: torch.Tensor  # bool: a vehicle, not zero padding
+    vy: torch.Tensor  # lateral speeds on the road (the ego's plus the relative); zeros without vy
 
 
 #: The observation columns every reader needs.
@@ -107,14 +108,17 @@ def read_scene(observation: torch.Tensor, columns: dict[str, int]) -> Scene:
         return ego[..., columns[name] : columns[name] + 1]
 
     ego_y = ego_column("y")
+    y = ego_y + others[..., columns["y"]]
+    ego_vy = ego_column("vy") if "vy" in columns else torch.zeros_like(ego_y)
     return Scene(
         ego_y=ego_y,
         ego_vx=ego_column("vx"),
-        ego_vy=ego_column("vy") if "vy" in columns else torch.zeros_like(ego_y),
+        ego_vy=ego_vy,
         dx=others[..., columns["x"]],
         dvx=others[..., columns["vx"]],
-        y=ego_y + others[..., columns["y"]],
+        y=y,
         present=others[..., columns["presence"]] > 0.5,
+        vy=ego_vy + others[..., columns["vy"]] if "vy" in columns else torch.zeros_like(y),
     )
 
 

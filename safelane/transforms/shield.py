@@ -41,7 +41,11 @@ class SafetyShield(Transform):
       is below ``min_faster_ttc``.
 
     Keep-lane (and SLOWER) is never masked, so some action is always allowed. A vehicle counts
-    for every lane its body overlaps, as in :class:`~safelane.transforms.SafetyFeatures`. Give the
+    for every lane its body overlaps, as in :class:`~safelane.transforms.SafetyFeatures`, and,
+    with ``merge_lookahead > 0`` (seconds), for every lane its body overlaps on its way to where
+    its lateral speed takes it within that time: a car moving into the target lane from the lane
+    beyond it is then a neighbour there (two vehicles merging into one lane at once; needs the
+    observation's ``vy``). Give the
     mask to TorchRL's ``QValueActor(action_mask_key=...)`` and ``EGreedyModule(action_mask_key=...)``
     (SafeLane's agent does so when the env has a shield): the greedy policy, exploration and the
     double-DQN target's argmax then respect it; follow it with :class:`PartialResetActionMask`
@@ -75,6 +79,7 @@ class SafetyShield(Transform):
         features: Sequence[str] = KINEMATICS_FEATURES,
         perception_range: float = 100.0,
         horizon: float = 10.0,
+        merge_lookahead: float = 0.0,
         lane_width: float = LANE_WIDTH,
         vehicle_length: float = VEHICLE_LENGTH,
         vehicle_width: float = VEHICLE_WIDTH,
@@ -87,6 +92,7 @@ class SafetyShield(Transform):
         for name in ("min_front_ttc", "min_front_headway", "min_rear_ttc", "min_rear_headway"):
             check_number(name, locals()[name], lambda v: v >= 0, ">= 0")
         check_number("min_faster_ttc", min_faster_ttc, lambda v: v >= 0, ">= 0")
+        check_number("merge_lookahead", merge_lookahead, lambda v: v >= 0, ">= 0 (seconds)")
         for name in (
             "perception_range",
             "horizon",
@@ -96,6 +102,11 @@ class SafetyShield(Transform):
         ):
             check_number(name, locals()[name], lambda v: v > 0, "> 0")
         columns = feature_columns(features)
+        if merge_lookahead > 0 and "vy" not in columns:
+            raise ValueError(
+                f"merge_lookahead={merge_lookahead!r} needs the observation's vy (features="
+                f"{list(features)!r})"
+            )
         super().__init__(in_keys=[in_key], out_keys=[self.action_mask_key])
         self.columns = columns
         self.lanes_count, self.num_actions = int(lanes_count), int(num_actions)
@@ -103,6 +114,7 @@ class SafetyShield(Transform):
         self.min_rear_ttc, self.min_rear_headway = float(min_rear_ttc), float(min_rear_headway)
         self.min_faster_ttc = float(min_faster_ttc)
         self.perception_range, self.horizon = float(perception_range), float(horizon)
+        self.merge_lookahead = float(merge_lookahead)
         self.lane_width, self.vehicle_length = float(lane_width), float(vehicle_length)
         self.vehicle_width = float(vehicle_width)
 
@@ -111,7 +123,9 @@ class SafetyShield(Transform):
         time-to-collision; and the ego's lane (``(*batch, 1)``)."""
         scene = read_scene(observation, self.columns)
         ego_y, ego_speed, dx, dvx, y = scene.ego_y, scene.ego_vx, scene.dx, scene.dvx, scene.y
-        lanes = lanes_overlapped(y, y, self.lanes_count, self.lane_width, self.vehicle_width)
+        heading_to = y + scene.vy * self.merge_lookahead  # y itself when merge_lookahead is 0
+        low, high = torch.minimum(y, heading_to), torch.maximum(y, heading_to)
+        lanes = lanes_overlapped(low, high, self.lanes_count, self.lane_width, self.vehicle_width)
         in_lane = lanes & scene.present.unsqueeze(-1)
 
         def neighbours(ahead: bool):

@@ -1,0 +1,4 @@
+- experiment=shielded_attention_right
+- reward.right_lane_weight=0.5
+- seed=0
+- progress_bar=false
