@@ -1,0 +1,3 @@
+- experiment=shielded_attention_merge
+- seed=0
+- progress_bar=false

@@ -1,0 +1,3 @@
+- experiment=shielded_attention_merge
+- seed=1
+- progress_bar=false

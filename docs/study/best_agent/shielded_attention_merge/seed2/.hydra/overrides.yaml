@@ -1,0 +1,3 @@
+- experiment=shielded_attention_merge
+- seed=2
+- progress_bar=false
