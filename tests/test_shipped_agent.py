@@ -8,14 +8,15 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from safelane import load_agent, load_env, load_policy
 
-SHIPPED = Path(__file__).resolve().parents[1] / "agents" / "shielded_attention.pt"
+SHIPPED = Path(__file__).resolve().parents[1] / "agents" / "shielded_attention_merge.pt"
 
 
 def test_the_shipped_agent_is_the_readmes_preset():
     agent = load_agent(SHIPPED)
     assert SHIPPED.stat().st_size < 1_000_000  # a few hundred KB
-    assert agent.config["experiment_name"] == "shielded_attention"
+    assert agent.config["experiment_name"] == "shielded_attention_merge"
     assert agent.config["shield"]["kind"] == "ttc"
+    assert agent.config["shield"]["merge_lookahead"] == 1.0
     assert agent.config["agent"]["network"]["kind"] == "ego_attention"
 
 
@@ -29,6 +30,8 @@ def test_the_shipped_agent_drives_with_its_shield():
     finally:
         env.close()
     taken, allowed = episode["action"].bool(), episode["action_mask"]
+    shield = next(t for t in env.transform if hasattr(t, "merge_lookahead"))
+    assert shield.merge_lookahead == 1.0  # the file's shield, not the default one
     assert len(episode) > 1
     assert not (taken & ~allowed).any(), "the shipped agent took an action its shield masks"
 
