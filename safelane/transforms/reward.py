@@ -132,8 +132,6 @@ class AdaptiveSafetyReward(Transform):
         self,
         progress_weight: float = 1.0,
         speed_range: tuple[float, float] = (20.0, 30.0),
-        right_lane_weight: float = 0.0,
-        lanes_count: int | None = None,
         collision_penalty: float = 5.0,
         ttc_weight: float = 1.0,
         headway_weight: float = 0.5,
@@ -155,6 +153,8 @@ class AdaptiveSafetyReward(Transform):
         reward_key: str = keys.REWARD,
         env_reward_key: str | None = keys.ENV_REWARD,
         crashed_key: str = keys.CRASHED,
+        right_lane_weight: float = 0.0,  # last: earlier positional arguments keep their places
+        lanes_count: int | None = None,
     ):
         arguments = locals()
         for name in _NON_NEGATIVE:

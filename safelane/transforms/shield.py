@@ -79,10 +79,10 @@ class SafetyShield(Transform):
         features: Sequence[str] = KINEMATICS_FEATURES,
         perception_range: float = 100.0,
         horizon: float = 10.0,
-        merge_lookahead: float = 0.0,
         lane_width: float = LANE_WIDTH,
         vehicle_length: float = VEHICLE_LENGTH,
         vehicle_width: float = VEHICLE_WIDTH,
+        merge_lookahead: float = 0.0,  # last: earlier positional arguments keep their places
     ):
         if num_actions not in (3, 5):
             raise ValueError(
