@@ -1,0 +1,4 @@
+- experiment=shielded_attention_bold
+- shield.merge_lookahead=1.0
+- seed=0
+- progress_bar=false

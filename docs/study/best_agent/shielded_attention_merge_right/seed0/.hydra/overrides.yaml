@@ -1,0 +1,4 @@
+- experiment=shielded_attention_merge
+- reward.right_lane_weight=0.25
+- seed=0
+- progress_bar=false
