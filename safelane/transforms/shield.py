@@ -123,8 +123,10 @@ class SafetyShield(Transform):
         time-to-collision; and the ego's lane (``(*batch, 1)``)."""
         scene = read_scene(observation, self.columns)
         ego_y, ego_speed, dx, dvx, y = scene.ego_y, scene.ego_vx, scene.dx, scene.dvx, scene.y
-        heading_to = y + scene.vy * self.merge_lookahead  # y itself when merge_lookahead is 0
-        low, high = torch.minimum(y, heading_to), torch.maximum(y, heading_to)
+        low = high = y
+        if self.merge_lookahead > 0:  # also the lanes crossed on the way to where vy takes it
+            heading_to = y + scene.vy * self.merge_lookahead
+            low, high = torch.minimum(y, heading_to), torch.maximum(y, heading_to)
         lanes = lanes_overlapped(low, high, self.lanes_count, self.lane_width, self.vehicle_width)
         in_lane = lanes & scene.present.unsqueeze(-1)
 
