@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/lookahead_ceiling.py [--seed-base 3000000] [--episodes 30] [--depth 3]
-        [--horizon 8] [--objective distance]
+        [--horizon 8] [--objective distance] [--time-gap 1.5]
 
 A diagnostic of issue #21's speed target, not an agent: the episodes of ``evaluate.py`` with
 ``eval.seed_base=<seed base>`` on SafeLane's highway-v0 env (``conf/env/highway.yaml``: stock
@@ -16,7 +16,12 @@ It takes the best sequence's first decision (ties go to keep lane, then left, th
 copies step the same simulation with its own random stream, so the planner knows exactly how
 the traffic will react to each decision within the horizon.
 
-Prints each episode (collision, native return, mean speed, lane changes) and the means; the
+``--time-gap`` sets the ego's IDM time gap (``IDMVehicle.TIME_WANTED``, 1.5 s in highway-env; on
+the ego alone, not the traffic), to see how far a closer-following ego would get: a diagnostic
+of the speed target, not a knob of SafeLane's env.
+
+Prints each episode (collision, native return, mean speed, lane changes, the steps with a time
+headway under 1 s as ``evaluate.py``'s ``unsafe_headway_1s`` counts them) and the means; the
 per-episode figures of ``evaluate.py``'s ``rule_keep_lane`` on the same seeds are what
 ``--depth 0`` (always keep lane) prints.
 """
@@ -34,10 +39,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 from omegaconf import OmegaConf
 
 from safelane.cli import positive_int
 from safelane.env import make_gym_env
+from safelane.transforms import keys
+from safelane.transforms.safety_features import SafetyFeatures
 
 LEFT, KEEP, RIGHT = 0, 1, 2  # highway-env's lateral meta-actions
 ENV_CONFIG = Path(__file__).resolve().parents[1] / "conf" / "env" / "highway.yaml"
@@ -71,15 +79,24 @@ def decide(env, depth: int, horizon: int, objective: str) -> int:
     return best
 
 
-def episode(seed: int, depth: int, horizon: int, objective: str) -> dict[str, float]:
-    env = make_gym_env(OmegaConf.merge(OmegaConf.load(ENV_CONFIG), {"fast_sim": True}))
+def episode(
+    seed: int, depth: int, horizon: int, objective: str, time_gap: float | None = None
+) -> dict[str, float]:
+    env_cfg = OmegaConf.merge(OmegaConf.load(ENV_CONFIG), {"fast_sim": True})
+    env = make_gym_env(env_cfg)
+    # the metrics' features (evaluate.py's safety features, default thresholds: headway < 1 s)
+    features = SafetyFeatures(lanes_count=int(env_cfg.lanes_count), **dict(env_cfg.features))
     env.reset(seed=seed)
     env.reset()  # evaluate.py's episode: TorchRL's set_seed resets with the seed, its rollout again
-    native_return, speeds, crashed, lane_changes = 0.0, [], False, 0
+    if time_gap is not None:  # as env.idm_time_gap sets it: on the ego alone
+        env.unwrapped.vehicle.TIME_WANTED = time_gap
+    native_return, speeds, crashed, lane_changes, short_headway = 0.0, [], False, 0, 0
     for _ in range(int(env.unwrapped.config["duration"])):
         decision = decide(env, depth, horizon, objective)
         lane_changes += decision != KEEP
-        _, reward, terminated, truncated, info = env.step(decision)
+        observation, reward, terminated, truncated, info = env.step(decision)
+        observed = features.observation_features(torch.as_tensor(observation))
+        short_headway += int(observed[keys.TIME_HEADWAY].item() < 1.0)
         native_return += reward
         speeds.append(info["speed"])
         crashed |= bool(info["crashed"])
@@ -91,6 +108,7 @@ def episode(seed: int, depth: int, horizon: int, objective: str) -> dict[str, fl
         "native_return": native_return,
         "mean_speed": float(np.mean(speeds)),
         "lane_changes": float(lane_changes),
+        "unsafe_headway_1s": float(short_headway),
         "steps": float(len(speeds)),
     }
 
@@ -104,18 +122,24 @@ def main() -> None:
     parser.add_argument("--depth", type=int, default=3, help="lane decisions searched (0: keep)")
     parser.add_argument("--horizon", type=positive_int, default=8, help="decisions looked ahead")
     parser.add_argument("--objective", choices=("distance", "return"), default="distance")
+    parser.add_argument(
+        "--time-gap", type=float, default=None, help="the ego's IDM time gap [s] (default: 1.5)"
+    )
     args = parser.parse_args()
     if not 0 <= args.depth <= args.horizon:
         parser.error(f"--depth {args.depth} must be in [0, --horizon {args.horizon}]")
+    if args.time_gap is not None and not args.time_gap > 0:
+        parser.error(f"--time-gap {args.time_gap} must be > 0")
     rows = []
     for seed in range(args.seed_base, args.seed_base + args.episodes):
         start = time.perf_counter()
-        row = episode(seed, args.depth, args.horizon, args.objective)
+        row = episode(seed, args.depth, args.horizon, args.objective, args.time_gap)
         rows.append(row)
         print(
             f"seed {seed}: collision {row['collision']:.0f}, native return "
             f"{row['native_return']:.2f}, mean speed {row['mean_speed']:.2f} m/s, lane changes "
-            f"{row['lane_changes']:.0f}, {row['steps']:.0f} steps "
+            f"{row['lane_changes']:.0f}, headway < 1 s {row['unsafe_headway_1s']:.0f}, "
+            f"{row['steps']:.0f} steps "
             f"({time.perf_counter() - start:.0f} s)",
             flush=True,
         )
@@ -124,7 +148,7 @@ def main() -> None:
         f"{len(rows)} episodes (depth {args.depth}, horizon {args.horizon}, {args.objective}): "
         f"collisions {int(sum(row['collision'] for row in rows))}, native return "
         f"{means['native_return']:.2f}, mean speed {means['mean_speed']:.2f} m/s, lane changes "
-        f"{means['lane_changes']:.2f}"
+        f"{means['lane_changes']:.2f}, headway < 1 s {means['unsafe_headway_1s']:.2f} steps"
     )
 
 

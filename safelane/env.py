@@ -108,13 +108,17 @@ def highway_config(env_cfg: Mapping[str, Any]) -> dict:
 def make_gym_env(env_cfg: Mapping[str, Any], render_mode: str | None = None):
     """The gymnasium highway-env of an ``env`` config: the fast or stock simulation
     (``env.fast_sim``), the ego's IDM speed control (``env.longitudinal``)."""
-    idm_speed = float(env_cfg["idm_target_speed"]) if longitudinal(env_cfg) == "idm" else None
+    idm = longitudinal(env_cfg) == "idm"
+    idm_speed = float(env_cfg["idm_target_speed"]) if idm else None
+    # absent from configs saved before it existed: highway-env's time gap
+    time_gap = env_cfg.get("idm_time_gap") if idm else None
     return make_highway(
         env_cfg["id"],
         config=highway_config(env_cfg),
         fast_sim=bool(env_cfg.get("fast_sim", False)),
         render_mode=render_mode,
         idm_target_speed=idm_speed,
+        idm_time_gap=None if time_gap is None else float(time_gap),
     )
 
 

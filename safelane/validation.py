@@ -64,6 +64,8 @@ LOADED_BOUNDS = {
 MAX_VEHICLE_STEPS = 500_000
 #: [m/s] the IDM ego's desired speed (highway-env's vehicles drive 20-40 m/s)
 MAX_IDM_TARGET_SPEED = 100.0
+#: [s] the IDM ego's time gap (highway-env's IDM: 1.5 s)
+MAX_IDM_TIME_GAP = 10.0
 #: highway-env's vehicles_density of a loaded env (its default is 1; the evaluation's grid, 0.5-2)
 DENSITY_BOUNDS = (0.1, 10.0)
 #: The shape of a loaded config: nesting depth, list length, string length, entries in all.
@@ -105,9 +107,18 @@ def _flag(cfg, key: str) -> bool:
         raise ConfigError(str(error)) from None
 
 
-def _idm_speed(cfg) -> None:
+def _idm_ego(cfg) -> None:
     limit = MAX_IDM_TARGET_SPEED
     _number(cfg, "env.idm_target_speed", lambda v: 0 < v <= limit, f"in (0, {limit}] (m/s)")
+    if _idm_time_gap(cfg) is not None:
+        gap = MAX_IDM_TIME_GAP
+        _number(cfg, "env.idm_time_gap", lambda v: 0 < v <= gap, f"in (0, {gap}] (s), or null")
+
+
+def _idm_time_gap(cfg) -> Any:
+    """``env.idm_time_gap``; absent (configs saved before it existed) reads as null."""
+    env = _get(cfg, "env")
+    return env.get("idm_time_gap") if isinstance(env, Mapping) else None
 
 
 def _choice(cfg, key: str, choices) -> Any:
@@ -182,11 +193,17 @@ def validate_env(cfg: Mapping[str, Any]) -> None:
                 f"env.longitudinal=idm needs env.actions=lateral (with {actions} actions the agent "
                 "drives its own speed): use env.longitudinal=fixed or auto"
             )
-        _idm_speed(cfg)
+        _idm_ego(cfg)
     _flag(cfg, "env.fast_sim")
     lanes = _number(cfg, "env.lanes_count", lambda v: v >= 1, ">= 1", integer=True)
     if _get(cfg, "env.longitudinal") == "auto" and actions == "lateral":
-        _idm_speed(cfg)
+        _idm_ego(cfg)
+    elif _get(cfg, "env.longitudinal") != "idm" and _idm_time_gap(cfg) is not None:
+        raise ConfigError(
+            f"env.idm_time_gap={_idm_time_gap(cfg)!r} needs the IDM ego (env.longitudinal=idm, "
+            f"or auto with env.actions=lateral); with env.actions={actions} and "
+            f"env.longitudinal={_get(cfg, 'env.longitudinal')} the agent drives its own speed"
+        )
     _number(cfg, "env.vehicles_count", lambda v: v >= 0, ">= 0", integer=True)
     _number(cfg, "env.vehicles_density", lambda v: v > 0, "> 0")
     _number(cfg, "env.duration", lambda v: v >= 1, ">= 1 (seconds)", integer=True)

@@ -216,6 +216,25 @@ def test_idm_mobil_drives_the_ego_exactly_as_highway_env_drives_its_traffic(smok
     env.close()
 
 
+def test_idm_mobil_keeps_the_env_ego_time_gap(smoke_cfg):
+    """``env.idm_time_gap``: the reference driver in such an env follows at that time gap (its
+    rows are labelled by the env); the traffic keeps highway-env's."""
+    from safelane.evaluation.policies import IdmMobilPolicy
+
+    env_cfg = dict(smoke_cfg.env, actions="lateral", longitudinal="idm", idm_time_gap=0.8)
+    env = quiet_env(env_cfg, smoke_cfg.reward, METRICS)
+    policy = IdmMobilPolicy(env)
+    env.set_seed(3)
+    td = env.reset()
+    assert vars(gym_env(env).unwrapped.vehicle)["TIME_WANTED"] == 0.8  # the env's IDM ego
+    env.step(policy(td))
+    highway = gym_env(env).unwrapped
+    assert type(highway.vehicle) in (IDMMobilEgo, FastIDMMobilEgo)
+    assert highway.vehicle.TIME_WANTED == 0.8
+    assert {v.TIME_WANTED for v in highway.road.vehicles if v is not highway.vehicle} == {1.5}
+    env.close()
+
+
 def test_idm_mobil_brakes_where_a_held_speed_crashes(smoke_cfg):
     """Dense traffic: keeping the lane at the held 25 m/s rear-ends a slower car (see
     test_evaluation.test_forced_collision_counts_once); the IDM ego brakes and drives the whole

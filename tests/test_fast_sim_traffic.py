@@ -301,7 +301,7 @@ def _aborts_one_by_one(t, data, changing, target, in_order=True):
         b = sp * sne - t.speed[js] * data.sin[js]
         ones = np.ones(js.size)
         dv = traffic.substep._row_dot(a, b, ce * ones, sne * ones)
-        d_star = cls.DISTANCE_WANTED + sp * cls.TIME_WANTED + sp * dv / two_sqrt_ab
+        d_star = cls.DISTANCE_WANTED + sp * t.time_wanted[k] + sp * dv / two_sqrt_ab
         if ((d > 0) & (d < d_star)).any():
             target[k] = t.lane[k]
 
@@ -327,6 +327,7 @@ def test_lane_change_aborts_at_once_are_the_one_by_one_aborts():
             target=before,
             x=rng.uniform(0.0, 80.0, n),
             speed=rng.uniform(15.0, 30.0, n),
+            time_wanted=rng.choice([1.5, 0.7], n),  # each vehicle its own (env.idm_time_gap)
             lanes=lanes,
         )
         data = SimpleNamespace(cos=np.cos(heading), sin=np.sin(heading))
@@ -380,3 +381,49 @@ def test_compiled_collision_broad_phase_keeps_the_numpy_pairs(monkeypatch):
         assert results[0] == results[1], trial
         kept += sum(len(p) for p in results[0][0].values())
     assert kept > 300  # many pairs reached the stock collision test
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_an_ego_with_its_own_time_gap_stays_on_the_arrays_and_matches_stock(monkeypatch, n):
+    """``env.idm_time_gap``: the ego's ``TIME_WANTED`` (an instance attribute, the traffic's stays
+    1.5 s) is a column of the arrays, as ``DELTA``: the roads stay on them, bit-identical."""
+    spy = _Spy(monkeypatch)
+    config = {"action": LATERAL, "vehicles_count": 25, "vehicles_density": 1.5, "duration": 12}
+    make = functools.partial(
+        make_highway, "highway-fast-v0", config, idm_target_speed=30.0, idm_time_gap=0.6
+    )
+    stock = [make(fast_sim=False) for _ in range(n)]
+    fast = [make(fast_sim=True) for _ in range(n)]
+    _lockstep(stock, fast, range(300 * n, 300 * n + 100), 16, np.random.default_rng(n))
+    assert spy.counts["arrays"] >= 0.8 * spy.counts["substeps"], spy.counts
+    for env in fast:
+        ego = env.unwrapped.vehicle
+        assert vars(ego)["TIME_WANTED"] == 0.6
+        assert all(
+            "TIME_WANTED" not in vars(v) for v in env.unwrapped.road.vehicles if v is not ego
+        )
+
+
+def test_the_ego_time_gap_changes_how_close_it_follows():
+    """The knob is used: on the same episode and actions, the ego at 0.6 s closes up on its
+    leader (shorter gaps) where the one at highway-env's 1.5 s does not."""
+
+    def gaps(time_gap):
+        env = make_highway(
+            "highway-v0",
+            {"action": LATERAL, "duration": 20},
+            idm_target_speed=30.0,
+            idm_time_gap=time_gap,
+        )
+        env.reset(seed=5)
+        out = []
+        for _ in range(20):
+            env.step(1)  # keep lane
+            road, ego = env.unwrapped.road, env.unwrapped.vehicle
+            front, _ = road.neighbour_vehicles(ego, ego.lane_index)
+            out.append(ego.lane_distance_to(front) if front is not None else np.inf)
+        return np.array(out)
+
+    close, default = gaps(0.6), gaps(None)
+    assert np.isfinite(close).all() and np.isfinite(default).all()
+    assert close[-5:].mean() < 0.8 * default[-5:].mean()

@@ -231,6 +231,8 @@ BAD_INPUTS = [
     ("+env.features.lane_width=0", "env.features.lane_width"),
     ("env.longitudinal=warp", "env.longitudinal"),
     ("env.idm_target_speed=0", "env.idm_target_speed"),
+    ("env.idm_time_gap=0", "env.idm_time_gap"),
+    ("env.idm_time_gap=1.0 env.actions=meta", "env.idm_time_gap=1.0 needs the IDM ego"),
     ("env.observation_scales.y_scale=0", "env.observation_scales.y_scale"),
     ("shield=ttc shield.min_front_ttc=-1", "shield.min_front_ttc"),
     # values a loose check would read as something else

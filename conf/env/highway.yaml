@@ -11,6 +11,7 @@ longitudinal: auto      # the ego's speed: idm (IDM brakes for leaders; the agen
                         # (the paper's constant target speed; meta: the agent's FASTER/SLOWER);
                         # auto: idm with lateral actions, fixed with meta
 idm_target_speed: 30.0  # [m/s] IDM's desired speed, with longitudinal idm
+idm_time_gap: null      # [s] the IDM ego's time gap; null: highway-env's 1.5 s (the traffic's)
 num_envs: 1             # training collects from this many simulations at once (one process, their roads
                         # stepped as one array program: safelane.sim.traffic);
                         # evaluation always runs one

@@ -107,6 +107,8 @@ class IdmMobilPolicy:
         idm = IDMMobilEgo.create_from(ego)
         if isinstance(ego, IDMVehicle):  # env.longitudinal=idm's lane-decision ego (no MOBIL)
             idm.target_speed = ego.speed  # at the reset: 25 m/s, the MDP ego's target speed
+        if "TIME_WANTED" in vars(ego):  # env.idm_time_gap: the env's ego follows at its time gap
+            idm.TIME_WANTED = ego.TIME_WANTED
         idm.__class__ = self.ego_class  # a no-op on the stock simulation
         road = highway.road
         road.vehicles[road.vehicles.index(ego)] = idm

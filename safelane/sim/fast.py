@@ -204,6 +204,7 @@ def make_highway(
     fast_sim: bool = True,
     render_mode: str | None = None,
     idm_target_speed: float | None = None,
+    idm_time_gap: float | None = None,
 ) -> gym.Env:
     """Create ``highway-v0`` or ``highway-fast-v0``, optionally with the fast simulation backend.
 
@@ -217,13 +218,17 @@ def make_highway(
     :param render_mode: forwarded to the environment.
     :param idm_target_speed: if given, the ego drives its speed with IDM towards this desired
         speed while the (lateral) actions decide its lanes (:class:`~safelane.sim.idm_ego.IDMLongitudinal`).
+    :param idm_time_gap: with ``idm_target_speed``, the IDM ego's time gap (``TIME_WANTED``) in
+        seconds; ``None``: highway-env's (1.5 s, as the traffic's).
     :return: a gymnasium environment (wrapped by ``gymnasium.make`` like the stock one).
     """
     env = _make_highway(env_id, config, fast_sim, render_mode)
     if idm_target_speed is not None:
         from safelane.sim.idm_ego import IDMLongitudinal
 
-        env = IDMLongitudinal(env, idm_target_speed)
+        env = IDMLongitudinal(env, idm_target_speed, time_gap=idm_time_gap)
+    elif idm_time_gap is not None:
+        raise ValueError("make_highway: idm_time_gap needs idm_target_speed (an IDM ego)")
     return env
 
 

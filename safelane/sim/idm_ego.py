@@ -124,6 +124,10 @@ class IDMLongitudinal(gym.Wrapper):
     """After each reset, the ego becomes an IDM vehicle with desired speed ``target_speed`` that
     takes the lateral meta-actions (0 = left, 1 = keep lane, 2 = right) as lane decisions.
 
+    ``time_gap``: the ego's IDM time gap in seconds (``TIME_WANTED``, set on the ego alone);
+    ``None`` keeps highway-env's 1.5 s, the traffic's. The fast simulation runs an ego with its own
+    time gap exactly, on its batched paths (:mod:`safelane.sim.traffic`).
+
     Examples:
         >>> import gymnasium as gym
         >>> import highway_env  # noqa: F401
@@ -134,11 +138,14 @@ class IDMLongitudinal(gym.Wrapper):
         'LaneDecisionIDMVehicle'
     """
 
-    def __init__(self, env: gym.Env, target_speed: float):
+    def __init__(self, env: gym.Env, target_speed: float, time_gap: float | None = None):
         super().__init__(env)
         if not target_speed > 0:
             raise ValueError(f"target_speed={target_speed!r} is out of range: must be > 0")
+        if time_gap is not None and not time_gap > 0:
+            raise ValueError(f"time_gap={time_gap!r} is out of range: must be > 0")
         self.target_speed = float(target_speed)
+        self.time_gap = None if time_gap is None else float(time_gap)
 
     def reset(self, **kwargs):
         observation, info = self.env.reset(**kwargs)
@@ -148,6 +155,8 @@ class IDMLongitudinal(gym.Wrapper):
         idm_ego = cls.create_from(ego)
         idm_ego.enable_lane_change = False
         idm_ego.target_speed = self.target_speed
+        if self.time_gap is not None:
+            idm_ego.TIME_WANTED = self.time_gap
         vehicles = highway.road.vehicles
         vehicles[vehicles.index(ego)] = idm_ego
         highway.controlled_vehicles[highway.controlled_vehicles.index(ego)] = idm_ego

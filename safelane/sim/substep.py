@@ -327,10 +327,11 @@ class _ItemData:
         )
 
 
-def _idm_accelerations(data: _ItemData, ego, front, delta):
+def _idm_accelerations(data: _ItemData, ego, front, delta, time_wanted=None):
     """``IDMVehicle.acceleration(ego_vehicle=items[ego], front_vehicle=items[front])`` of a
-    :class:`FastIDMVehicle` with exponent ``delta``, per row (``-1``: ``None``), as
-    :meth:`FastIDMVehicle.acceleration` computes it (``0`` when the ego is not a vehicle)."""
+    :class:`FastIDMVehicle` with exponent ``delta`` and time gap ``time_wanted`` (``TIME_WANTED``;
+    ``None``: the class's), per row (``-1``: ``None``), as :meth:`FastIDMVehicle.acceleration`
+    computes it (``0`` when the ego is not a vehicle)."""
     cls = FastIDMVehicle
     items = data.items
     valid = ego >= 0
@@ -360,7 +361,8 @@ def _idm_accelerations(data: _ItemData, ego, front, delta):
         for q in np.flatnonzero(odd).tolist():
             dv[q] = projected_speed_difference(items[ego[q]], items[front[q]])
         ab = -cls.COMFORT_ACC_MAX * cls.COMFORT_ACC_MIN
-        d_star = cls.DISTANCE_WANTED + sp * cls.TIME_WANTED + sp * dv / (2 * math.sqrt(ab))
+        tau = cls.TIME_WANTED if time_wanted is None else time_wanted
+        d_star = cls.DISTANCE_WANTED + sp * tau + sp * dv / (2 * math.sqrt(ab))
         acc = _where(has_front, acc - comfort * np.power(d_star / d, 2), acc)
     return _where(valid, acc, 0.0)
 
@@ -504,10 +506,11 @@ def lane_neighbours(x, y, road, n_veh, sx, sy, hw, min_s, max_s):
     return front.reshape(k, n_veh), rear.reshape(k, n_veh)
 
 
-def mobil_accepts(data, front, rear, me, j_new, j_old, delta):
+def mobil_accepts(data, front, rear, me, j_new, j_old, delta, time_wanted=None):
     """``IDMVehicle.mobil(lane j_new)`` of vehicle ``me`` on lane ``j_old`` (no route), per row:
     its six IDM accelerations in one call (rows are independent). ``front``/``rear``: the
-    neighbour tables of :func:`lane_neighbours`; ``delta``: the deciding vehicle's ``DELTA``."""
+    neighbour tables of :func:`lane_neighbours`; ``delta``, ``time_wanted``: the deciding
+    vehicle's ``DELTA`` and ``TIME_WANTED`` (``None``: the class's)."""
     cls = FastIDMVehicle
     m = me.size
     new_front = front[j_new, me]
@@ -516,7 +519,8 @@ def mobil_accepts(data, front, rear, me, j_new, j_old, delta):
     old_rear = rear[j_old, me]
     egos = np.concatenate([new_rear, new_rear, me, me, old_rear, old_rear])
     fronts = np.concatenate([new_front, me, new_front, old_front, me, old_front])
-    accs = _idm_accelerations(data, egos, fronts, np.tile(delta, 6))
+    tau = None if time_wanted is None else np.tile(time_wanted, 6)
+    accs = _idm_accelerations(data, egos, fronts, np.tile(delta, 6), tau)
     (
         new_following_a,
         new_following_pred_a,
@@ -609,11 +613,12 @@ def _abort_lane_change(v, k, vehicles, cur_rank, tgt_rank, rank) -> None:
             break
 
 
-def idm_actions(data, front, r, jc, jt, delta, sy_t, h_t):
+def idm_actions(data, front, r, jc, jt, delta, sy_t, h_t, time_wanted=None):
     """``(steering, acceleration)`` of ``FastIDMVehicle.act`` for the vehicles ``r`` on lanes
     ``jc`` with their (final) target lanes ``jt`` (axis lanes at ``y = sy_t``, heading ``h_t``):
     ``steering_control`` and its clip, IDM on the front vehicle of the current lane (``front``, a
-    table of :func:`lane_neighbours`) and, while changing lane, the minimum with the target lane's."""
+    table of :func:`lane_neighbours`) and, while changing lane, the minimum with the target lane's.
+    ``delta``, ``time_wanted``: each vehicle's ``DELTA`` and ``TIME_WANTED`` (``None``: the class's)."""
     n = r.size
     cls = FastIDMVehicle
     speed = data.speed[r]
@@ -632,7 +637,8 @@ def idm_actions(data, front, r, jc, jt, delta, sy_t, h_t):
     ch = np.flatnonzero(jt != jc)
     egos = np.concatenate([r, r[ch]])
     fronts = np.concatenate([front[jc, r], front[jt[ch], r[ch]]])
-    acc = _idm_accelerations(data, egos, fronts, np.concatenate([delta, delta[ch]]))
+    tau = None if time_wanted is None else np.concatenate([time_wanted, time_wanted[ch]])
+    acc = _idm_accelerations(data, egos, fronts, np.concatenate([delta, delta[ch]]), tau)
     acceleration = acc[:n]
     if ch.size:
         acc2 = acc[n:]

@@ -73,16 +73,21 @@ __all__ = [
 ENABLED = True
 
 #: Classes whose ``act()`` (with no action) is ``FastIDMVehicle.act`` with the class constants of
-#: :class:`FastIDMVehicle`: they run as IDM rows.
+#: :class:`FastIDMVehicle` (but ``TIME_WANTED``, a column of the arrays): they run as IDM rows.
 IDM_ROW_TYPES: set[type] = {FastIDMVehicle}
 #: Classes whose ``act()`` (with no action) reads only the vehicle's own state and changes no
 #: vehicle but itself: they act as objects, one by one.
 SCALAR_ACT_TYPES: set[type] = {FastMDPVehicle}
 
+#: IDM constants that may differ from vehicle to vehicle here (class or instance attribute): a
+#: column of the arrays, as ``DELTA`` (e.g. an ego that follows closer than the traffic).
+_PER_VEHICLE = frozenset({"TIME_WANTED"})
 _IDM_VALUES = sorted(
-    name for name in _IDM_CONSTANTS if not callable(getattr(FastIDMVehicle, name)) and name != "act"
+    name
+    for name in _IDM_CONSTANTS - _PER_VEHICLE
+    if not callable(getattr(FastIDMVehicle, name)) and name != "act"
 )
-_IDM_METHODS = sorted(set(_IDM_CONSTANTS) - set(_IDM_VALUES) - {"act"})
+_IDM_METHODS = sorted(set(_IDM_CONSTANTS) - set(_IDM_VALUES) - _PER_VEHICLE - {"act"})
 
 
 def register_idm_row_type(cls: type) -> type:
@@ -112,7 +117,7 @@ _ROW_KIND: dict[type, str | None] = {}
 #: class -> ``(is an IDM row, its step constants but the timer)``, or None: not supported
 _ROW_CLASS: dict[type, tuple | None] = {}
 #: class constants that a vehicle must not override on itself (its ``__dict__``)
-_INSTANCE_OVERRIDES = _IDM_CONSTANTS | _STEP_CONSTANTS
+_INSTANCE_OVERRIDES = (_IDM_CONSTANTS - _PER_VEHICLE) | _STEP_CONSTANTS
 
 
 def _row_class(v) -> tuple | None:
@@ -261,6 +266,7 @@ def _road_arrays(road):
                 v.speed,
                 getattr(v, "target_speed", 0),
                 v.DELTA if idm else 0.0,
+                v.TIME_WANTED if idm else 0.0,
                 v.timer if idm else 0.0,
                 bool(v.crashed),
                 idm,
@@ -310,6 +316,7 @@ class _Traffic:
         "speed": np.float64,
         "target_speed": np.float64,
         "delta": np.float64,
+        "time_wanted": np.float64,
         "timer": np.float64,
         "crashed": bool,
         "idm": bool,
@@ -489,7 +496,9 @@ def _act(t: _Traffic) -> None:
         me = np.concatenate(me_rows)
         j_new = np.concatenate(lane_rows)
         if me.size:
-            accept = mobil_accepts(data, front, rear, me, j_new, t.lane[me], t.delta[me])
+            accept = mobil_accepts(
+                data, front, rear, me, j_new, t.lane[me], t.delta[me], t.time_wanted[me]
+            )
             # the last accepted side lane wins (right after left, as in the stock loop)
             target[me[accept]] = j_new[accept]
     # Lane changes in progress: abort when another vehicle is changing into the same lane ahead
@@ -505,7 +514,15 @@ def _act(t: _Traffic) -> None:
     if r.size:
         jt = target[r]
         st, ac = idm_actions(
-            data, front, r, t.lane[r], jt, t.delta[r], lanes.sy[jt], lanes.heading[jt]
+            data,
+            front,
+            r,
+            t.lane[r],
+            jt,
+            t.delta[r],
+            lanes.sy[jt],
+            lanes.heading[jt],
+            t.time_wanted[r],
         )
         steer[r] = st
         acc[r] = ac
@@ -553,7 +570,7 @@ def _abort_lane_changes(t: _Traffic, data: _Kinematic, changing, target) -> None
     b = sp * sne - t.speed[js] * data.sin[js]
     dv = substep._row_dot(a, b, ce, sne)
     two_sqrt_ab = 2 * math.sqrt(-cls.COMFORT_ACC_MAX * cls.COMFORT_ACC_MIN)
-    d_star = cls.DISTANCE_WANTED + sp * cls.TIME_WANTED + sp * dv / two_sqrt_ab
+    d_star = cls.DISTANCE_WANTED + sp * t.time_wanted[ks] + sp * dv / two_sqrt_ab
     close = (d > 0) & (d < d_star)
     aborted: set[int] = set()
     for kk, jj in zip(ks[close].tolist(), js[close].tolist(), strict=True):
