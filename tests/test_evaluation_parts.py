@@ -62,6 +62,15 @@ def test_group_names_add_the_keys_that_differ_within_an_experiment_name(compose_
     # keys that do not change the agent are not part of its identity
     same = agent_settings(dict(compose_config("experiment=smoke", "seed=3", "env.fast_sim=false")))
     assert same == settings[0]
+    # a file saved before env.idm_time_gap existed is the agent of today's default (null)
+    old_file = OmegaConf.to_container(compose_config("experiment=smoke"))
+    del old_file["env"]["idm_time_gap"]
+    assert agent_settings(old_file) == settings[0]
+    assert agent_settings({"env": {"id": "highway-v0"}})["env.idm_time_gap"] is None
+    closer = agent_settings(dict(compose_config("experiment=smoke", "env.idm_time_gap=1.0")))
+    assert distinct_names(["smoke", "smoke"], [settings[0], closer])[1] == (
+        "smoke [env.idm_time_gap=1]"
+    )
 
 
 # -- seed-level intervals --------------------------------------------------------------------------

@@ -39,6 +39,10 @@ NOT_AGENT_KEYS = (
     "hydra",
 )
 
+#: Keys added to the training config after agent files were saved without them, with the value
+#: that drives such a file as before: a file without the key is the same agent as one with it.
+ADDED_KEYS = {"env.idm_time_gap": None}
+
 #: A key that names the choice of its config group: when it differs between two groups, the
 #: group's other differing keys follow from it and are left out of the name (if the names stay
 #: distinct without them).
@@ -62,8 +66,13 @@ def _dropped(key: str, dropped: Sequence[str]) -> bool:
 
 
 def agent_settings(config: Mapping[str, Any], dropped: Sequence[str] = NOT_AGENT_KEYS) -> dict:
-    """The flattened training config that defines the agent (without :data:`NOT_AGENT_KEYS`)."""
-    return {k: v for k, v in flatten(config).items() if not _dropped(k, dropped)}
+    """The flattened training config that defines the agent (without :data:`NOT_AGENT_KEYS`;
+    :data:`ADDED_KEYS` filled in where a config has their group but not them)."""
+    flat = flatten(config)
+    for key, value in ADDED_KEYS.items():
+        if isinstance(config.get(key.split(".")[0]), Mapping):
+            flat.setdefault(key, value)
+    return {k: v for k, v in flat.items() if not _dropped(k, dropped)}
 
 
 def settings_key(settings: Mapping[str, Any]) -> str:
