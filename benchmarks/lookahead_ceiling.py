@@ -16,9 +16,9 @@ It takes the best sequence's first decision (ties go to keep lane, then left, th
 copies step the same simulation with its own random stream, so the planner knows exactly how
 the traffic will react to each decision within the horizon.
 
-``--time-gap`` sets the ego's IDM time gap (``IDMVehicle.TIME_WANTED``, 1.5 s in highway-env; on
-the ego alone, not the traffic), to see how far a closer-following ego would get: a diagnostic
-of the speed target, not a knob of SafeLane's env.
+``--time-gap`` sets the ego's IDM time gap as ``env.idm_time_gap`` does (``IDMVehicle.TIME_WANTED``,
+1.5 s in highway-env; on the ego alone, not the traffic), to see how far a closer-following ego
+would get.
 
 Prints each episode (collision, native return, mean speed, lane changes, the steps with a time
 headway under 1 s as ``evaluate.py``'s ``unsafe_headway_1s`` counts them) and the means; the
@@ -82,14 +82,13 @@ def decide(env, depth: int, horizon: int, objective: str) -> int:
 def episode(
     seed: int, depth: int, horizon: int, objective: str, time_gap: float | None = None
 ) -> dict[str, float]:
-    env_cfg = OmegaConf.merge(OmegaConf.load(ENV_CONFIG), {"fast_sim": True})
+    overrides = {"fast_sim": True, "idm_time_gap": time_gap}  # time gap None: highway-env's
+    env_cfg = OmegaConf.merge(OmegaConf.load(ENV_CONFIG), overrides)
     env = make_gym_env(env_cfg)
     # the metrics' features (evaluate.py's safety features, default thresholds: headway < 1 s)
     features = SafetyFeatures(lanes_count=int(env_cfg.lanes_count), **dict(env_cfg.features))
     env.reset(seed=seed)
     env.reset()  # evaluate.py's episode: TorchRL's set_seed resets with the seed, its rollout again
-    if time_gap is not None:  # as env.idm_time_gap sets it: on the ego alone
-        env.unwrapped.vehicle.TIME_WANTED = time_gap
     native_return, speeds, crashed, lane_changes, short_headway = 0.0, [], False, 0, 0
     for _ in range(int(env.unwrapped.config["duration"])):
         decision = decide(env, depth, horizon, objective)
