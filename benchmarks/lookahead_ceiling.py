@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/lookahead_ceiling.py [--seed-base 3000000] [--episodes 30] [--depth 3]
-        [--horizon 8] [--objective distance] [--time-gap 1.5]
+        [--horizon 8] [--objective distance] [--time-gap 1.5] [--acceleration-exponent 4]
 
 A diagnostic of issue #21's speed target, not an agent: the episodes of ``evaluate.py`` with
 ``eval.seed_base=<seed base>`` on SafeLane's highway-v0 env (``conf/env/highway.yaml``: stock
@@ -18,7 +18,8 @@ the traffic will react to each decision within the horizon.
 
 ``--time-gap`` sets the ego's IDM time gap as ``env.idm_time_gap`` does (``IDMVehicle.TIME_WANTED``,
 1.5 s in highway-env; on the ego alone, not the traffic), to see how far a closer-following ego
-would get.
+would get; ``--acceleration-exponent`` its IDM exponent as ``env.idm_acceleration_exponent``
+does (``DELTA``, 4 in highway-env).
 
 Prints each episode (collision, native return, mean speed, lane changes, the steps with a time
 headway under 1 s as ``evaluate.py``'s ``unsafe_headway_1s`` counts them) and the means; the
@@ -80,9 +81,19 @@ def decide(env, depth: int, horizon: int, objective: str) -> int:
 
 
 def episode(
-    seed: int, depth: int, horizon: int, objective: str, time_gap: float | None = None
+    seed: int,
+    depth: int,
+    horizon: int,
+    objective: str,
+    time_gap: float | None = None,
+    acceleration_exponent: float | None = None,
 ) -> dict[str, float]:
-    overrides = {"fast_sim": True, "idm_time_gap": time_gap}  # time gap None: highway-env's
+    # None: highway-env's
+    overrides = {
+        "fast_sim": True,
+        "idm_time_gap": time_gap,
+        "idm_acceleration_exponent": acceleration_exponent,
+    }
     env_cfg = OmegaConf.merge(OmegaConf.load(ENV_CONFIG), overrides)
     env = make_gym_env(env_cfg)
     # the metrics' features (evaluate.py's safety features, default thresholds: headway < 1 s)
@@ -124,15 +135,30 @@ def main() -> None:
     parser.add_argument(
         "--time-gap", type=float, default=None, help="the ego's IDM time gap [s] (default: 1.5)"
     )
+    parser.add_argument(
+        "--acceleration-exponent",
+        type=float,
+        default=None,
+        help="the ego's IDM exponent DELTA (default: 4)",
+    )
     args = parser.parse_args()
     if not 0 <= args.depth <= args.horizon:
         parser.error(f"--depth {args.depth} must be in [0, --horizon {args.horizon}]")
     if args.time_gap is not None and not args.time_gap > 0:
         parser.error(f"--time-gap {args.time_gap} must be > 0")
+    if args.acceleration_exponent is not None and not args.acceleration_exponent > 0:
+        parser.error(f"--acceleration-exponent {args.acceleration_exponent} must be > 0")
     rows = []
     for seed in range(args.seed_base, args.seed_base + args.episodes):
         start = time.perf_counter()
-        row = episode(seed, args.depth, args.horizon, args.objective, args.time_gap)
+        row = episode(
+            seed,
+            args.depth,
+            args.horizon,
+            args.objective,
+            args.time_gap,
+            args.acceleration_exponent,
+        )
         rows.append(row)
         print(
             f"seed {seed}: collision {row['collision']:.0f}, native return "

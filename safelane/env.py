@@ -110,8 +110,9 @@ def make_gym_env(env_cfg: Mapping[str, Any], render_mode: str | None = None):
     (``env.fast_sim``), the ego's IDM speed control (``env.longitudinal``)."""
     idm = longitudinal(env_cfg) == "idm"
     idm_speed = float(env_cfg["idm_target_speed"]) if idm else None
-    # absent from configs saved before it existed: highway-env's time gap
+    # absent from configs saved before they existed: highway-env's time gap and exponent
     time_gap = env_cfg.get("idm_time_gap") if idm else None
+    exponent = env_cfg.get("idm_acceleration_exponent") if idm else None
     return make_highway(
         env_cfg["id"],
         config=highway_config(env_cfg),
@@ -119,6 +120,7 @@ def make_gym_env(env_cfg: Mapping[str, Any], render_mode: str | None = None):
         render_mode=render_mode,
         idm_target_speed=idm_speed,
         idm_time_gap=None if time_gap is None else float(time_gap),
+        idm_acceleration_exponent=None if exponent is None else float(exponent),
     )
 
 

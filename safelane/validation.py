@@ -66,6 +66,14 @@ MAX_VEHICLE_STEPS = 500_000
 MAX_IDM_TARGET_SPEED = 100.0
 #: [s] the IDM ego's time gap (highway-env's IDM: 1.5 s)
 MAX_IDM_TIME_GAP = 10.0
+#: the IDM ego's acceleration exponent (highway-env's IDM: 4; its traffic draws 3.5-4.5)
+MAX_IDM_ACCELERATION_EXPONENT = 20.0
+#: The IDM ego's optional parameters: key -> (upper bound, unit); absent (a config saved before
+#: the key existed) or null: highway-env's value.
+_IDM_EGO_OPTIONS = {
+    "env.idm_time_gap": (MAX_IDM_TIME_GAP, " (s)"),
+    "env.idm_acceleration_exponent": (MAX_IDM_ACCELERATION_EXPONENT, ""),
+}
 #: highway-env's vehicles_density of a loaded env (its default is 1; the evaluation's grid, 0.5-2)
 DENSITY_BOUNDS = (0.1, 10.0)
 #: The shape of a loaded config: nesting depth, list length, string length, entries in all.
@@ -110,15 +118,15 @@ def _flag(cfg, key: str) -> bool:
 def _idm_ego(cfg) -> None:
     limit = MAX_IDM_TARGET_SPEED
     _number(cfg, "env.idm_target_speed", lambda v: 0 < v <= limit, f"in (0, {limit}] (m/s)")
-    if _idm_time_gap(cfg) is not None:
-        gap = MAX_IDM_TIME_GAP
-        _number(cfg, "env.idm_time_gap", lambda v: 0 < v <= gap, f"in (0, {gap}] (s), or null")
+    for key, (bound, unit) in _IDM_EGO_OPTIONS.items():
+        if _idm_option(cfg, key) is not None:
+            _number(cfg, key, lambda v, b=bound: 0 < v <= b, f"in (0, {bound}]{unit}, or null")
 
 
-def _idm_time_gap(cfg) -> Any:
-    """``env.idm_time_gap``; absent (configs saved before it existed) reads as null."""
+def _idm_option(cfg, key: str) -> Any:
+    """An :data:`_IDM_EGO_OPTIONS` key; absent (configs saved before it existed) reads as null."""
     env = _get(cfg, "env")
-    return env.get("idm_time_gap") if isinstance(env, Mapping) else None
+    return env.get(key.split(".", 1)[1]) if isinstance(env, Mapping) else None
 
 
 def _choice(cfg, key: str, choices) -> Any:
@@ -198,12 +206,15 @@ def validate_env(cfg: Mapping[str, Any]) -> None:
     lanes = _number(cfg, "env.lanes_count", lambda v: v >= 1, ">= 1", integer=True)
     if _get(cfg, "env.longitudinal") == "auto" and actions == "lateral":
         _idm_ego(cfg)
-    elif _get(cfg, "env.longitudinal") != "idm" and _idm_time_gap(cfg) is not None:
-        raise ConfigError(
-            f"env.idm_time_gap={_idm_time_gap(cfg)!r} needs the IDM ego (env.longitudinal=idm, "
-            f"or auto with env.actions=lateral); with env.actions={actions} and "
-            f"env.longitudinal={_get(cfg, 'env.longitudinal')} the agent drives its own speed"
-        )
+    elif _get(cfg, "env.longitudinal") != "idm":
+        for key in _IDM_EGO_OPTIONS:
+            if _idm_option(cfg, key) is not None:
+                raise ConfigError(
+                    f"{key}={_idm_option(cfg, key)!r} needs the IDM ego (env.longitudinal=idm, "
+                    f"or auto with env.actions=lateral); with env.actions={actions} and "
+                    f"env.longitudinal={_get(cfg, 'env.longitudinal')} the agent drives its own "
+                    "speed"
+                )
     _number(cfg, "env.vehicles_count", lambda v: v >= 0, ">= 0", integer=True)
     _number(cfg, "env.vehicles_density", lambda v: v > 0, "> 0")
     _number(cfg, "env.duration", lambda v: v >= 1, ">= 1 (seconds)", integer=True)

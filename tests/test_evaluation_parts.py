@@ -225,22 +225,32 @@ def test_idm_mobil_drives_the_ego_exactly_as_highway_env_drives_its_traffic(smok
     env.close()
 
 
-def test_idm_mobil_keeps_the_env_ego_time_gap(smoke_cfg):
-    """``env.idm_time_gap``: the reference driver in such an env follows at that time gap (its
-    rows are labelled by the env); the traffic keeps highway-env's."""
+def test_idm_mobil_keeps_the_env_ego_time_gap_and_exponent(smoke_cfg):
+    """``env.idm_time_gap``, ``env.idm_acceleration_exponent``: the reference driver in such an
+    env drives with that time gap and exponent (its rows are labelled by the env); the traffic
+    keeps highway-env's."""
     from safelane.evaluation.policies import IdmMobilPolicy
 
-    env_cfg = dict(smoke_cfg.env, actions="lateral", longitudinal="idm", idm_time_gap=0.8)
+    env_cfg = dict(
+        smoke_cfg.env,
+        actions="lateral",
+        longitudinal="idm",
+        idm_time_gap=0.8,
+        idm_acceleration_exponent=8.0,
+    )
     env = quiet_env(env_cfg, smoke_cfg.reward, METRICS)
     policy = IdmMobilPolicy(env)
     env.set_seed(3)
     td = env.reset()
-    assert vars(gym_env(env).unwrapped.vehicle)["TIME_WANTED"] == 0.8  # the env's IDM ego
+    ego = gym_env(env).unwrapped.vehicle  # the env's IDM ego
+    assert (vars(ego)["TIME_WANTED"], vars(ego)["DELTA"]) == (0.8, 8.0)
     env.step(policy(td))
     highway = gym_env(env).unwrapped
     assert type(highway.vehicle) in (IDMMobilEgo, FastIDMMobilEgo)
-    assert highway.vehicle.TIME_WANTED == 0.8
-    assert {v.TIME_WANTED for v in highway.road.vehicles if v is not highway.vehicle} == {1.5}
+    assert (highway.vehicle.TIME_WANTED, highway.vehicle.DELTA) == (0.8, 8.0)
+    others = [v for v in highway.road.vehicles if v is not highway.vehicle]
+    assert {v.TIME_WANTED for v in others} == {1.5}
+    assert all(3.5 <= v.DELTA <= 4.5 for v in others)
     env.close()
 
 

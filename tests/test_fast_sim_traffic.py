@@ -385,12 +385,18 @@ def test_compiled_collision_broad_phase_keeps_the_numpy_pairs(monkeypatch):
 
 @pytest.mark.parametrize("n", [1, 2])
 def test_an_ego_with_its_own_time_gap_stays_on_the_arrays_and_matches_stock(monkeypatch, n):
-    """``env.idm_time_gap``: the ego's ``TIME_WANTED`` (an instance attribute, the traffic's stays
-    1.5 s) is a column of the arrays, as ``DELTA``: the roads stay on them, bit-identical."""
+    """``env.idm_time_gap``, ``env.idm_acceleration_exponent``: the ego's ``TIME_WANTED`` and
+    ``DELTA`` (instance attributes; the traffic keeps 1.5 s) are columns of the arrays: the roads
+    stay on them, bit-identical."""
     spy = _Spy(monkeypatch)
     config = {"action": LATERAL, "vehicles_count": 25, "vehicles_density": 1.5, "duration": 12}
     make = functools.partial(
-        make_highway, "highway-fast-v0", config, idm_target_speed=30.0, idm_time_gap=0.6
+        make_highway,
+        "highway-fast-v0",
+        config,
+        idm_target_speed=30.0,
+        idm_time_gap=0.6,
+        idm_acceleration_exponent=8.0,
     )
     stock = [make(fast_sim=False) for _ in range(n)]
     fast = [make(fast_sim=True) for _ in range(n)]
@@ -398,7 +404,7 @@ def test_an_ego_with_its_own_time_gap_stays_on_the_arrays_and_matches_stock(monk
     assert spy.counts["arrays"] >= 0.8 * spy.counts["substeps"], spy.counts
     for env in fast:
         ego = env.unwrapped.vehicle
-        assert vars(ego)["TIME_WANTED"] == 0.6
+        assert (vars(ego)["TIME_WANTED"], vars(ego)["DELTA"]) == (0.6, 8.0)
         assert all(
             "TIME_WANTED" not in vars(v) for v in env.unwrapped.road.vehicles if v is not ego
         )
@@ -427,3 +433,23 @@ def test_the_ego_time_gap_changes_how_close_it_follows():
     close, default = gaps(0.6), gaps(None)
     assert np.isfinite(close).all() and np.isfinite(default).all()
     assert close[-5:].mean() < 0.8 * default[-5:].mean()
+
+
+def test_the_ego_exponent_changes_how_it_speeds_up():
+    """The knob is used: on an empty road the ego at exponent 8 gains more speed towards its
+    desired 30 m/s than the one at highway-env's 4 (IDM's free term a (1 - (v / v0) ** delta))."""
+
+    def speeds(exponent):
+        env = make_highway(
+            "highway-v0",
+            {"action": LATERAL, "vehicles_count": 0, "duration": 10},
+            idm_target_speed=30.0,
+            idm_acceleration_exponent=exponent,
+        )
+        env.reset(seed=2)
+        out = [env.step(1)[-1]["speed"] for _ in range(4)]  # keep lane
+        env.close()
+        return np.array(out)
+
+    brisk, default = speeds(8.0), speeds(None)
+    assert (brisk > default).all() and (brisk < 30).all()

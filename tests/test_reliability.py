@@ -233,6 +233,8 @@ BAD_INPUTS = [
     ("env.idm_target_speed=0", "env.idm_target_speed"),
     ("env.idm_time_gap=0", "env.idm_time_gap"),
     ("env.idm_time_gap=1.0 env.actions=meta", "env.idm_time_gap=1.0 needs the IDM ego"),
+    ("env.idm_acceleration_exponent=21", "env.idm_acceleration_exponent"),
+    ("env.idm_acceleration_exponent=8 env.longitudinal=fixed", "exponent=8 needs the IDM ego"),
     ("env.observation_scales.y_scale=0", "env.observation_scales.y_scale"),
     ("shield=ttc shield.min_front_ttc=-1", "shield.min_front_ttc"),
     # values a loose check would read as something else

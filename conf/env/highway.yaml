@@ -12,6 +12,8 @@ longitudinal: auto      # the ego's speed: idm (IDM brakes for leaders; the agen
                         # auto: idm with lateral actions, fixed with meta
 idm_target_speed: 30.0  # [m/s] IDM's desired speed, with longitudinal idm
 idm_time_gap: null      # [s] the IDM ego's time gap; null: highway-env's 1.5 s (the traffic's)
+idm_acceleration_exponent: null  # the IDM ego's exponent (DELTA: higher keeps accelerating nearer its
+                        # desired speed); null: highway-env's 4 (the traffic's: 3.5-4.5)
 num_envs: 1             # training collects from this many simulations at once (one process, their roads
                         # stepped as one array program: safelane.sim.traffic);
                         # evaluation always runs one

@@ -107,8 +107,10 @@ class IdmMobilPolicy:
         idm = IDMMobilEgo.create_from(ego)
         if isinstance(ego, IDMVehicle):  # env.longitudinal=idm's lane-decision ego (no MOBIL)
             idm.target_speed = ego.speed  # at the reset: 25 m/s, the MDP ego's target speed
-        if "TIME_WANTED" in vars(ego):  # env.idm_time_gap: the env's ego follows at its time gap
-            idm.TIME_WANTED = ego.TIME_WANTED
+        # env.idm_time_gap, env.idm_acceleration_exponent: the env's ego drives with its own
+        for name in ("TIME_WANTED", "DELTA"):
+            if name in vars(ego):
+                setattr(idm, name, getattr(ego, name))
         idm.__class__ = self.ego_class  # a no-op on the stock simulation
         road = highway.road
         road.vehicles[road.vehicles.index(ego)] = idm

@@ -205,6 +205,7 @@ def make_highway(
     render_mode: str | None = None,
     idm_target_speed: float | None = None,
     idm_time_gap: float | None = None,
+    idm_acceleration_exponent: float | None = None,
 ) -> gym.Env:
     """Create ``highway-v0`` or ``highway-fast-v0``, optionally with the fast simulation backend.
 
@@ -220,15 +221,23 @@ def make_highway(
         speed while the (lateral) actions decide its lanes (:class:`~safelane.sim.idm_ego.IDMLongitudinal`).
     :param idm_time_gap: with ``idm_target_speed``, the IDM ego's time gap (``TIME_WANTED``) in
         seconds; ``None``: highway-env's (1.5 s, as the traffic's).
+    :param idm_acceleration_exponent: with ``idm_target_speed``, the IDM ego's exponent
+        (``DELTA``); ``None``: highway-env's 4.
     :return: a gymnasium environment (wrapped by ``gymnasium.make`` like the stock one).
     """
     env = _make_highway(env_id, config, fast_sim, render_mode)
     if idm_target_speed is not None:
         from safelane.sim.idm_ego import IDMLongitudinal
 
-        env = IDMLongitudinal(env, idm_target_speed, time_gap=idm_time_gap)
-    elif idm_time_gap is not None:
-        raise ValueError("make_highway: idm_time_gap needs idm_target_speed (an IDM ego)")
+        env = IDMLongitudinal(
+            env,
+            idm_target_speed,
+            time_gap=idm_time_gap,
+            acceleration_exponent=idm_acceleration_exponent,
+        )
+    elif idm_time_gap is not None or idm_acceleration_exponent is not None:
+        name = "idm_time_gap" if idm_time_gap is not None else "idm_acceleration_exponent"
+        raise ValueError(f"make_highway: {name} needs idm_target_speed (an IDM ego)")
     return env
 
 

@@ -125,8 +125,11 @@ class IDMLongitudinal(gym.Wrapper):
     takes the lateral meta-actions (0 = left, 1 = keep lane, 2 = right) as lane decisions.
 
     ``time_gap``: the ego's IDM time gap in seconds (``TIME_WANTED``, set on the ego alone);
-    ``None`` keeps highway-env's 1.5 s, the traffic's. The fast simulation runs an ego with its own
-    time gap exactly, on its batched paths (:mod:`safelane.sim.traffic`).
+    ``None`` keeps highway-env's 1.5 s, the traffic's. ``acceleration_exponent``: the ego's IDM
+    exponent ``DELTA`` (how long it keeps accelerating near its comfort maximum as it nears its
+    desired speed); ``None`` keeps highway-env's 4 (the traffic draws its own in [3.5, 4.5]). The
+    fast simulation runs an ego with its own time gap and exponent exactly, on its batched paths
+    (:mod:`safelane.sim.traffic`).
 
     Examples:
         >>> import gymnasium as gym
@@ -138,14 +141,27 @@ class IDMLongitudinal(gym.Wrapper):
         'LaneDecisionIDMVehicle'
     """
 
-    def __init__(self, env: gym.Env, target_speed: float, time_gap: float | None = None):
+    def __init__(
+        self,
+        env: gym.Env,
+        target_speed: float,
+        time_gap: float | None = None,
+        acceleration_exponent: float | None = None,
+    ):
         super().__init__(env)
         if not target_speed > 0:
             raise ValueError(f"target_speed={target_speed!r} is out of range: must be > 0")
-        if time_gap is not None and not time_gap > 0:
-            raise ValueError(f"time_gap={time_gap!r} is out of range: must be > 0")
+        for name, value in (
+            ("time_gap", time_gap),
+            ("acceleration_exponent", acceleration_exponent),
+        ):
+            if value is not None and not value > 0:
+                raise ValueError(f"{name}={value!r} is out of range: must be > 0")
         self.target_speed = float(target_speed)
         self.time_gap = None if time_gap is None else float(time_gap)
+        self.acceleration_exponent = (
+            None if acceleration_exponent is None else float(acceleration_exponent)
+        )
 
     def reset(self, **kwargs):
         observation, info = self.env.reset(**kwargs)
@@ -157,6 +173,8 @@ class IDMLongitudinal(gym.Wrapper):
         idm_ego.target_speed = self.target_speed
         if self.time_gap is not None:
             idm_ego.TIME_WANTED = self.time_gap
+        if self.acceleration_exponent is not None:
+            idm_ego.DELTA = self.acceleration_exponent
         vehicles = highway.road.vehicles
         vehicles[vehicles.index(ego)] = idm_ego
         highway.controlled_vehicles[highway.controlled_vehicles.index(ego)] = idm_ego
