@@ -1,0 +1,3 @@
+- experiment=shielded_attention_idm_gap1
+- seed=2
+- progress_bar=false

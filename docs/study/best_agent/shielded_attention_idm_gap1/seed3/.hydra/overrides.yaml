@@ -1,0 +1,3 @@
+- experiment=shielded_attention_idm_gap1
+- seed=3
+- progress_bar=false
