@@ -100,6 +100,20 @@ def test_merge_lookahead_counts_a_car_moving_into_the_target_lane():
         SafetyShield(lanes_count=4, merge_lookahead=1.0, features=("presence", "x", "y", "vx"))
 
 
+def test_merge_alongside_counts_a_car_level_with_the_ego_in_the_lane_beyond():
+    # the ego in lane 1 and a car 1.8 m ahead in lane 3, not moving sideways yet: its MOBIL may
+    # take it into lane 2 in the same step as the ego's RIGHT (seen on the selection seeds: both
+    # changed into lane 2 at once and collided, the car's heading 0 when the ego decided)
+    level = merging(1.8, 8.0, 0.0)
+    assert SafetyShield(lanes_count=4)(level.clone())["action_mask"].tolist() == [True, True, True]
+    alongside = SafetyShield(lanes_count=4, merge_alongside=8.0)
+    assert alongside(level.clone())["action_mask"].tolist() == [True, True, False]
+    # behind within the distance too; beyond it, or in the lane beside the ego's other side: not
+    assert alongside(merging(-6.0, 8.0, 0.0))["action_mask"].tolist() == [True, True, False]
+    assert alongside(merging(12.0, 8.0, 0.0))["action_mask"].tolist() == [True, True, True]
+    assert alongside(merging(1.8, -4.0, 0.0))["action_mask"].tolist() == [False, True, True]
+
+
 def test_bad_arguments_are_value_errors():
     with pytest.raises(ValueError, match="min_front_ttc=-1"):
         SafetyShield(lanes_count=3, min_front_ttc=-1)
@@ -107,6 +121,8 @@ def test_bad_arguments_are_value_errors():
         SafetyShield(lanes_count=3, num_actions=4)
     with pytest.raises(ValueError, match="merge_lookahead=-1"):
         SafetyShield(lanes_count=3, merge_lookahead=-1)
+    with pytest.raises(ValueError, match="merge_alongside=-1"):
+        SafetyShield(lanes_count=3, merge_alongside=-1)
 
 
 @pytest.mark.parametrize("actions", ["lateral", "meta"])

@@ -41,7 +41,11 @@ NOT_AGENT_KEYS = (
 
 #: Keys added to the training config after agent files were saved without them, with the value
 #: that drives such a file as before: a file without the key is the same agent as one with it.
-ADDED_KEYS = {"env.idm_time_gap": None, "env.idm_acceleration_exponent": None}
+ADDED_KEYS = {
+    "env.idm_time_gap": None,
+    "env.idm_acceleration_exponent": None,
+    "shield.merge_alongside": 0.0,
+}
 
 #: A key that names the choice of its config group: when it differs between two groups, the
 #: group's other differing keys follow from it and are left out of the name (if the names stay

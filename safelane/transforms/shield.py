@@ -45,7 +45,11 @@ class SafetyShield(Transform):
     with ``merge_lookahead > 0`` (seconds), for every lane its body overlaps on its way to where
     its lateral speed takes it within that time: a car moving into the target lane from the lane
     beyond it is then a neighbour there (two vehicles merging into one lane at once; needs the
-    observation's ``vy``). Give the
+    observation's ``vy``). With ``merge_alongside > 0`` (metres), a car whose centre is within that
+    distance of the ego's along the road also counts for the lanes beside its own: it may decide
+    to change lane in the same step as the ego, before it moves sideways at all (the traffic's
+    MOBIL decides with the ego's action), so a car level with the ego in the lane beyond the
+    target lane, or close ahead or behind in the ego's own, blocks that lane change. Give the
     mask to TorchRL's ``QValueActor(action_mask_key=...)`` and ``EGreedyModule(action_mask_key=...)``
     (SafeLane's agent does so when the env has a shield): the greedy policy, exploration and the
     double-DQN target's argmax then respect it; follow it with :class:`PartialResetActionMask`
@@ -83,6 +87,7 @@ class SafetyShield(Transform):
         vehicle_length: float = VEHICLE_LENGTH,
         vehicle_width: float = VEHICLE_WIDTH,
         merge_lookahead: float = 0.0,  # last: earlier positional arguments keep their places
+        merge_alongside: float = 0.0,
     ):
         if num_actions not in (3, 5):
             raise ValueError(
@@ -93,6 +98,7 @@ class SafetyShield(Transform):
             check_number(name, locals()[name], lambda v: v >= 0, ">= 0")
         check_number("min_faster_ttc", min_faster_ttc, lambda v: v >= 0, ">= 0")
         check_number("merge_lookahead", merge_lookahead, lambda v: v >= 0, ">= 0 (seconds)")
+        check_number("merge_alongside", merge_alongside, lambda v: v >= 0, ">= 0 (metres)")
         for name in (
             "perception_range",
             "horizon",
@@ -115,6 +121,7 @@ class SafetyShield(Transform):
         self.min_faster_ttc = float(min_faster_ttc)
         self.perception_range, self.horizon = float(perception_range), float(horizon)
         self.merge_lookahead = float(merge_lookahead)
+        self.merge_alongside = float(merge_alongside)
         self.lane_width, self.vehicle_length = float(lane_width), float(vehicle_length)
         self.vehicle_width = float(vehicle_width)
 
@@ -127,6 +134,10 @@ class SafetyShield(Transform):
         if self.merge_lookahead > 0:  # also the lanes crossed on the way to where vy takes it
             heading_to = y + scene.vy * self.merge_lookahead
             low, high = torch.minimum(y, heading_to), torch.maximum(y, heading_to)
+        if self.merge_alongside > 0:  # a car level with the ego may change lane as it does
+            level = dx.abs() <= self.merge_alongside
+            low = torch.where(level, low - self.lane_width, low)
+            high = torch.where(level, high + self.lane_width, high)
         lanes = lanes_overlapped(low, high, self.lanes_count, self.lane_width, self.vehicle_width)
         in_lane = lanes & scene.present.unsqueeze(-1)
 
