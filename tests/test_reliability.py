@@ -237,6 +237,7 @@ BAD_INPUTS = [
     ("env.idm_acceleration_exponent=8 env.longitudinal=fixed", "exponent=8 needs the IDM ego"),
     ("env.observation_scales.y_scale=0", "env.observation_scales.y_scale"),
     ("shield=ttc shield.min_front_ttc=-1", "shield.min_front_ttc"),
+    ("shield=ttc shield.merge_alongside=-1", "shield.merge_alongside"),
     # values a loose check would read as something else
     ("env.fast_sim=1", "env.fast_sim=1 is not a boolean"),
     ("agent.double_dqn=yes", "agent.double_dqn='yes' is not a boolean"),
