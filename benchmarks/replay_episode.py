@@ -9,7 +9,7 @@ Drives the file's policy greedily, with its own shield, on the named evaluation 
 highway-env traffic, the fast simulation: the same episodes as ``evaluate.py``'s rows of that
 seed). At each decision it prints the ego (x, y, speed, heading, lane, target lane), the shield's
 mask, the action, and every car within ``--range`` metres along the road; at the end, which cars
-crashed. The evaluation seeds (``eval.seed_base`` 1,000,000 onwards, the first 1,000) are refused:
+crashed. The evaluation seeds (the first 1,000 from ``conf/eval/default.yaml``'s ``seed_base``) are refused:
 never inspect the episodes the headline is measured on.
 """
 
@@ -20,8 +20,10 @@ import os
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 import argparse  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
 from torchrl.envs import ExplorationType, set_exploration_type  # noqa: E402
 from torchrl.envs.utils import step_mdp  # noqa: E402
 
@@ -30,7 +32,10 @@ from safelane.checkpoint import CheckpointError  # noqa: E402
 from safelane.cli import fail  # noqa: E402
 from safelane.torchrl_access import gym_env  # noqa: E402
 
-EVALUATION_SEEDS = range(1_000_000, 1_001_000)  # conf/eval/default.yaml's seed_base onwards
+_SEED_BASE = OmegaConf.load(
+    Path(__file__).resolve().parents[1] / "conf/eval/default.yaml"
+).seed_base
+EVALUATION_SEEDS = range(_SEED_BASE, _SEED_BASE + 1_000)  # the default evaluation's seeds
 ACTIONS = ("LEFT", "IDLE", "RIGHT")
 
 
