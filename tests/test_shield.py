@@ -114,6 +114,31 @@ def test_merge_alongside_counts_a_car_level_with_the_ego_in_the_lane_beyond():
     assert alongside(merging(1.8, -4.0, 0.0))["action_mask"].tolist() == [False, True, True]
 
 
+def test_merge_closing_counts_a_near_car_only_when_it_closes_too_fast():
+    # the ego in lane 1 at 25 m/s going right into lane 2; a car 8.9 m ahead in lane 3 at 18.8 m/s
+    # (a gap of 3.9 m closing at 6.2 m/s, TTC 0.63 s): its MOBIL may take it back into lane 2 in
+    # the ego's step (seen on a selection seed: it did, a collision), beyond merge_alongside's 8 m
+    slower = merging(8.9, 8.0, 0.0)
+    slower["observation"][1, 3] = 18.8 - 25.0
+    alongside = SafetyShield(lanes_count=4, merge_alongside=8.0)
+    closing = SafetyShield(lanes_count=4, merge_alongside=8.0, merge_closing=12.0)
+    assert alongside(slower.clone())["action_mask"].tolist() == [True, True, True]
+    assert closing(slower.clone())["action_mask"].tolist() == [True, True, False]
+    # the same car keeping pace (TTC above min_front_ttc), or beyond 12 m: not counted
+    for dx, dvx in ((8.9, -1.0), (8.9, 2.0), (13.0, -6.2)):
+        scene = merging(dx, 8.0, 0.0)
+        scene["observation"][1, 3] = dvx
+        assert closing(scene)["action_mask"].tolist() == [True, True, True], (dx, dvx)
+    # behind: a faster follower closing in counts (min_rear_ttc), a slower one does not
+    for dvx, expected in ((4.0, False), (-2.0, True)):
+        scene = merging(-9.0, 8.0, 0.0)
+        scene["observation"][1, 3] = dvx
+        assert closing(scene)["action_mask"].tolist() == [True, True, expected], dvx
+    # merge_closing alone (no merge_alongside) works the same
+    alone = SafetyShield(lanes_count=4, merge_closing=12.0)
+    assert alone(slower.clone())["action_mask"].tolist() == [True, True, False]
+
+
 def test_bad_arguments_are_value_errors():
     with pytest.raises(ValueError, match="min_front_ttc=-1"):
         SafetyShield(lanes_count=3, min_front_ttc=-1)
@@ -123,6 +148,8 @@ def test_bad_arguments_are_value_errors():
         SafetyShield(lanes_count=3, merge_lookahead=-1)
     with pytest.raises(ValueError, match="merge_alongside=-1"):
         SafetyShield(lanes_count=3, merge_alongside=-1)
+    with pytest.raises(ValueError, match="merge_closing=-1"):
+        SafetyShield(lanes_count=3, merge_closing=-1)
 
 
 @pytest.mark.parametrize("actions", ["lateral", "meta"])

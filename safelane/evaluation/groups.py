@@ -45,6 +45,7 @@ ADDED_KEYS = {
     "env.idm_time_gap": None,
     "env.idm_acceleration_exponent": None,
     "shield.merge_alongside": 0.0,
+    "shield.merge_closing": 0.0,
 }
 
 #: A key that names the choice of its config group: when it differs between two groups, the

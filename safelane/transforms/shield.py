@@ -49,7 +49,13 @@ class SafetyShield(Transform):
     distance of the ego's along the road also counts for the lanes beside its own: it may decide
     to change lane in the same step as the ego, before it moves sideways at all (the traffic's
     MOBIL decides with the ego's action), so a car level with the ego in the lane beyond the
-    target lane, or close ahead or behind in the ego's own, blocks that lane change. Give the
+    target lane, or close ahead or behind in the ego's own, blocks that lane change. With
+    ``merge_closing > 0`` (metres), so does a car farther along the road than that but within
+    ``merge_closing``, when it closes on the ego (or the ego on it) fast enough to fail the target
+    lane's TTC check (``min_front_ttc`` ahead, ``min_rear_ttc`` behind) were it in the ego's lane:
+    a slower car 9 m ahead in the lane beyond the target, changing back into it in the ego's step,
+    is a crash, but one that keeps pace is not, and a fixed larger ``merge_alongside`` would block
+    both. Give the
     mask to TorchRL's ``QValueActor(action_mask_key=...)`` and ``EGreedyModule(action_mask_key=...)``
     (SafeLane's agent does so when the env has a shield): the greedy policy, exploration and the
     double-DQN target's argmax then respect it; follow it with :class:`PartialResetActionMask`
@@ -88,6 +94,7 @@ class SafetyShield(Transform):
         vehicle_width: float = VEHICLE_WIDTH,
         merge_lookahead: float = 0.0,  # last: earlier positional arguments keep their places
         merge_alongside: float = 0.0,
+        merge_closing: float = 0.0,
     ):
         if num_actions not in (3, 5):
             raise ValueError(
@@ -99,6 +106,7 @@ class SafetyShield(Transform):
         check_number("min_faster_ttc", min_faster_ttc, lambda v: v >= 0, ">= 0")
         check_number("merge_lookahead", merge_lookahead, lambda v: v >= 0, ">= 0 (seconds)")
         check_number("merge_alongside", merge_alongside, lambda v: v >= 0, ">= 0 (metres)")
+        check_number("merge_closing", merge_closing, lambda v: v >= 0, ">= 0 (metres)")
         for name in (
             "perception_range",
             "horizon",
@@ -122,6 +130,7 @@ class SafetyShield(Transform):
         self.perception_range, self.horizon = float(perception_range), float(horizon)
         self.merge_lookahead = float(merge_lookahead)
         self.merge_alongside = float(merge_alongside)
+        self.merge_closing = float(merge_closing)
         self.lane_width, self.vehicle_length = float(lane_width), float(vehicle_length)
         self.vehicle_width = float(vehicle_width)
 
@@ -134,8 +143,18 @@ class SafetyShield(Transform):
         if self.merge_lookahead > 0:  # also the lanes crossed on the way to where vy takes it
             heading_to = y + scene.vy * self.merge_lookahead
             low, high = torch.minimum(y, heading_to), torch.maximum(y, heading_to)
-        if self.merge_alongside > 0:  # a car level with the ego may change lane as it does
-            level = dx.abs() <= self.merge_alongside
+        # a car level with the ego may change lane in the same step as the ego
+        level = (dx.abs() <= self.merge_alongside) & (self.merge_alongside > 0)
+        if self.merge_closing > 0:  # or one near it that would fail the TTC check as a neighbour
+            ahead = dx >= 0
+            closing_speed = torch.where(ahead, -dvx, dvx)
+            gap = dx.abs() - self.vehicle_length
+            ttc = time_to_collision(gap, closing_speed, self.horizon)
+            min_ttc = torch.where(
+                ahead, torch.full_like(ttc, self.min_front_ttc), self.min_rear_ttc
+            )
+            level = level | ((dx.abs() <= self.merge_closing) & (ttc < min_ttc))
+        if self.merge_alongside > 0 or self.merge_closing > 0:
             low = torch.where(level, low - self.lane_width, low)
             high = torch.where(level, high + self.lane_width, high)
         lanes = lanes_overlapped(low, high, self.lanes_count, self.lane_width, self.vehicle_width)
