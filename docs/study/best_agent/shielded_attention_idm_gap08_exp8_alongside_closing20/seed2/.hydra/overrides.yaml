@@ -1,0 +1,3 @@
+- experiment=shielded_attention_idm_gap08_exp8_alongside_closing20
+- seed=2
+- progress_bar=false
