@@ -7,7 +7,7 @@ import re
 
 from conftest import REPO_ROOT, run_script
 
-SHIPPED = REPO_ROOT / "agents" / "shielded_attention_merge.pt"
+SHIPPED = REPO_ROOT / "agents" / "shielded_attention_idm_gap08_exp8_alongside_closing20.pt"
 
 
 def replay(*args: str):

@@ -8,15 +8,24 @@ from torchrl.envs import ExplorationType, set_exploration_type
 
 from safelane import load_agent, load_env, load_policy
 
-SHIPPED = Path(__file__).resolve().parents[1] / "agents" / "shielded_attention_merge.pt"
+SHIPPED = (
+    Path(__file__).resolve().parents[1]
+    / "agents"
+    / "shielded_attention_idm_gap08_exp8_alongside_closing20.pt"
+)
 
 
 def test_the_shipped_agent_is_the_readmes_preset():
     agent = load_agent(SHIPPED)
     assert SHIPPED.stat().st_size < 1_000_000  # a few hundred KB
-    assert agent.config["experiment_name"] == "shielded_attention_merge"
+    assert (
+        agent.config["experiment_name"] == "shielded_attention_idm_gap08_exp8_alongside_closing20"
+    )
     assert agent.config["shield"]["kind"] == "ttc"
     assert agent.config["shield"]["merge_lookahead"] == 1.0
+    assert agent.config["shield"]["merge_alongside"] == 8.0
+    assert agent.config["shield"]["merge_closing"] == 20.0
+    assert agent.config["env"]["idm_time_gap"] == 0.8  # the ego's own IDM, not the traffic's
     assert agent.config["agent"]["network"]["kind"] == "ego_attention"
 
 
@@ -31,7 +40,12 @@ def test_the_shipped_agent_drives_with_its_shield():
         env.close()
     taken, allowed = episode["action"].bool(), episode["action_mask"]
     shield = next(t for t in env.transform if hasattr(t, "merge_lookahead"))
-    assert shield.merge_lookahead == 1.0  # the file's shield, not the default one
+    # the file's shield, not the default one (merge checks off)
+    assert (shield.merge_lookahead, shield.merge_alongside, shield.merge_closing) == (
+        1.0,
+        8.0,
+        20.0,
+    )
     assert len(episode) > 1
     assert not (taken & ~allowed).any(), "the shipped agent took an action its shield masks"
 
